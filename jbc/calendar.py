@@ -1,0 +1,73 @@
+"""Time stamps of jbc: UTC POSIX seconds, shown in local standard time.
+
+Every time axis in jbc (weather, trajectories) is a uniform grid
+``t_k = start_s + k * step_s`` of UTC POSIX seconds, each stamp marking the
+*end* of its interval (as EnergyPlus weather files and reports do): an
+irradiance or power sample is the mean over ``(t_k - step_s, t_k]``, a
+temperature the value at ``t_k``. Dates that users type (``"02-01"``,
+``"2017-02-01 06:00"``) are local standard time, i.e. UTC plus the
+location's fixed offset with no daylight saving, as in EPW files.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SECONDS_PER_DAY = 86_400.0
+SECONDS_PER_HOUR = 3_600.0
+
+
+def to_datetime64(t_s, utc_offset_h: float = 0.0) -> np.ndarray:
+    """UTC POSIX seconds ``[T]`` to local standard ``datetime64[s]`` ``[T]``."""
+    local = np.rint(np.asarray(t_s, dtype=np.float64) + utc_offset_h * SECONDS_PER_HOUR)
+    return local.astype("int64").astype("datetime64[s]")
+
+
+def from_datetime64(dt, utc_offset_h: float = 0.0) -> np.ndarray:
+    """Local standard ``datetime64`` to UTC POSIX seconds (float64)."""
+    local = np.asarray(dt, dtype="datetime64[s]").astype("int64").astype(np.float64)
+    return local - utc_offset_h * SECONDS_PER_HOUR
+
+
+def parse_local_time(text: str, *, year: int, utc_offset_h: float = 0.0,
+                     field: str = "time") -> float:
+    """Parse ``MM-DD``, ``MM-DD HH:MM``, ``YYYY-MM-DD`` or ``YYYY-MM-DD HH:MM``.
+
+    A date without a year takes ``year``. Returns UTC POSIX seconds of that
+    local standard time. A malformed string raises ``ValueError`` naming
+    ``field``.
+    """
+    s = str(text).strip().replace("T", " ")
+    date, _, clock = s.partition(" ")
+    parts = date.split("-")
+    if len(parts) == 2:
+        date = f"{year:04d}-{parts[0]}-{parts[1]}"
+    elif len(parts) != 3:
+        raise ValueError(f"{field}: expected 'MM-DD', 'YYYY-MM-DD' (optionally ' HH:MM'), got {text!r}")
+    try:
+        y, m, d = (int(p) for p in date.split("-"))
+        iso = f"{y:04d}-{m:02d}-{d:02d}"
+        if clock:
+            hh, _, mm = clock.partition(":")
+            iso += f"T{int(hh):02d}:{int(mm or 0):02d}"
+        dt = np.datetime64(iso, "s")
+    except ValueError as err:
+        raise ValueError(f"{field}: cannot read {text!r} as a local date/time ({err})") from None
+    return float(from_datetime64(dt, utc_offset_h))
+
+
+def year_of(t_s: float, utc_offset_h: float = 0.0) -> int:
+    """Calendar year (local standard time) of one time stamp."""
+    return int(str(to_datetime64(t_s, utc_offset_h))[:4])
+
+
+def split_days(t_s) -> tuple[np.ndarray, np.ndarray]:
+    """UTC POSIX seconds to (whole days since 1970-01-01, seconds of the day).
+
+    Both parts are exact in float32 (days < 2**24, seconds < 86,400), which
+    lets solar geometry run in single precision without the 128 s
+    quantisation of float32 POSIX seconds.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    days = np.floor(t / SECONDS_PER_DAY)
+    return days, t - days * SECONDS_PER_DAY

@@ -1,0 +1,1 @@
+"""The plant and its inputs: weather, solar geometry and PV."""

@@ -1,0 +1,188 @@
+"""The `Weather` pytree: outdoor conditions on a uniform time grid.
+
+Conventions (see `jbc.calendar`): sample ``k`` belongs to the interval
+``(t_k - step_s, t_k]`` with ``t_k = start_s + k * step_s`` in UTC POSIX
+seconds. Irradiances (``ghi``, ``dni``, ``dhi``, W/m2) are interval means,
+``t_out`` (degC), ``rh`` (%) and ``wind`` (m/s) are values at ``t_k``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jbc import calendar
+
+_STATIC = dict(static=True)
+
+IRRADIANCE_FIELDS = ("ghi", "dni", "dhi")
+STATE_FIELDS = ("t_out", "rh", "wind")
+SERIES_FIELDS = IRRADIANCE_FIELDS + STATE_FIELDS
+UNITS = {"ghi": "W/m2", "dni": "W/m2", "dhi": "W/m2", "t_out": "degC", "rh": "%", "wind": "m/s"}
+# Admissible ranges, for validation at the boundary (physical extremes on Earth).
+RANGES = {
+    "ghi": (0.0, 1500.0),
+    "dni": (0.0, 1400.0),
+    "dhi": (0.0, 1000.0),
+    "t_out": (-90.0, 60.0),
+    "rh": (0.0, 100.0),
+    "wind": (0.0, 120.0),
+}
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Location:
+    """A site. Angles in degrees (north and east positive), elevation in m.
+
+    ``latitude_deg``, ``longitude_deg`` and ``elevation_m`` are pytree leaves,
+    so functions of a location can be vmapped over many sites;
+    ``utc_offset_h`` (local standard time minus UTC) and ``name`` are static.
+    """
+
+    latitude_deg: jax.typing.ArrayLike
+    longitude_deg: jax.typing.ArrayLike
+    elevation_m: jax.typing.ArrayLike = 0.0
+    utc_offset_h: float = field(default=0.0, metadata=_STATIC)
+    name: str = field(default="", metadata=_STATIC)
+
+    def validate(self) -> "Location":
+        """Check ranges; returns ``self``. Raises ``ValueError`` naming the field."""
+        for name, lo, hi in (("latitude_deg", -90, 90), ("longitude_deg", -180, 180),
+                             ("elevation_m", -500, 9000)):
+            v = np.asarray(getattr(self, name), dtype=np.float64)
+            if not np.all(np.isfinite(v)) or np.any(v < lo) or np.any(v > hi):
+                raise ValueError(f"Location.{name}: expected values in [{lo}, {hi}], got {v}")
+        if not -14 <= self.utc_offset_h <= 14:
+            raise ValueError(f"Location.utc_offset_h: expected hours in [-14, 14], got {self.utc_offset_h}")
+        return self
+
+
+#: The paper's site: the Barcelona El Prat weather station of the IWEC file.
+BARCELONA = Location(41.28, 2.07, 6.0, utc_offset_h=1.0, name="Barcelona El Prat (WMO 081810)")
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Weather:
+    """Outdoor conditions, each series ``[T]`` on one uniform grid.
+
+    Attributes:
+      ghi, dni, dhi: global horizontal, direct normal and diffuse horizontal
+        irradiance, W/m2, mean over each interval.
+      t_out: dry-bulb temperature, degC, at the interval end.
+      rh: relative humidity, %, at the interval end.
+      wind: wind speed, m/s, at the interval end (``None`` where unknown).
+      location: the site (`Location`).
+      start_s: UTC POSIX time of the first sample (static).
+      step_s: grid step in seconds (static).
+    """
+
+    ghi: jax.Array
+    dni: jax.Array
+    dhi: jax.Array
+    t_out: jax.Array
+    rh: jax.Array
+    wind: jax.Array | None
+    location: Location
+    start_s: float = field(metadata=_STATIC)
+    step_s: float = field(metadata=_STATIC)
+
+    # -- time axis -------------------------------------------------------
+    @property
+    def n_steps(self) -> int:
+        return int(np.shape(self.t_out)[-1])
+
+    def times_s(self) -> np.ndarray:
+        """UTC POSIX seconds of every sample, float64 ``[T]``."""
+        return self.start_s + self.step_s * np.arange(self.n_steps, dtype=np.float64)
+
+    def datetimes(self) -> np.ndarray:
+        """Local standard time of every sample, ``datetime64[s]`` ``[T]``."""
+        return calendar.to_datetime64(self.times_s(), self.location.utc_offset_h)
+
+    def series(self) -> dict[str, jax.Array]:
+        """The known series by name (``wind`` left out when ``None``)."""
+        return {k: getattr(self, k) for k in SERIES_FIELDS if getattr(self, k) is not None}
+
+    # -- checks ------------------------------------------------------------
+    def validate(self) -> "Weather":
+        """Check shapes, finiteness and ranges; returns ``self``.
+
+        Raises ``ValueError`` naming the field and the first bad sample.
+        Call on concrete arrays only (not inside ``jit``).
+        """
+        self.location.validate()
+        if not (self.step_s > 0 and np.isfinite(self.step_s)):
+            raise ValueError(f"Weather.step_s: expected a positive number of seconds, got {self.step_s}")
+        if not np.isfinite(self.start_s):
+            raise ValueError(f"Weather.start_s: expected finite POSIX seconds, got {self.start_s}")
+        n = None
+        for name, v in self.series().items():
+            a = np.asarray(v)
+            if a.ndim != 1:
+                raise ValueError(f"Weather.{name}: expected shape [T], got {a.shape}")
+            if n is None:
+                n = a.shape[0]
+            elif a.shape[0] != n:
+                raise ValueError(f"Weather.{name}: expected {n} samples like t_out/ghi, got {a.shape[0]}")
+            bad = ~np.isfinite(a)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise ValueError(f"Weather.{name}: sample {i} ({self.datetimes()[i]}) is {a[i]}; expected finite")
+            lo, hi = RANGES[name]
+            out = (a < lo) | (a > hi)
+            if out.any():
+                i = int(np.argmax(out))
+                raise ValueError(
+                    f"Weather.{name}: sample {i} ({self.datetimes()[i]}) is {a[i]} {UNITS[name]}, "
+                    f"outside the admissible [{lo}, {hi}]")
+        if n == 0:
+            raise ValueError("Weather: expected at least one sample, got 0")
+        return self
+
+    # -- slicing -----------------------------------------------------------
+    def isel(self, start: int, stop: int) -> "Weather":
+        """Samples ``start:stop`` (Python slice semantics on the time axis)."""
+        idx = slice(*slice(start, stop).indices(self.n_steps)[:2])
+        arrays = {k: v[idx] for k, v in self.series().items()}
+        first = idx.start or 0
+        return dataclasses.replace(self, **arrays, start_s=self.start_s + first * self.step_s)
+
+    def between(self, start: str | float, stop: str | float) -> "Weather":
+        """Samples with stamps in ``(start, stop]``: the intervals that lie inside.
+
+        ``start``/``stop`` are UTC POSIX seconds or local-time strings
+        (``"02-01"``, ``"2017-02-01 06:00"``; see `jbc.calendar.parse_local_time`),
+        a date without a year taking the year of the first sample. So
+        ``between("02-01", "04-01")`` is February and March.
+        """
+        t0 = self._as_time(start, "start")
+        t1 = self._as_time(stop, "stop")
+        if t1 <= t0:
+            raise ValueError(f"Weather.between: stop ({stop!r}) must be after start ({start!r})")
+        t = self.times_s()
+        i0 = int(np.searchsorted(t, t0, side="right"))
+        i1 = int(np.searchsorted(t, t1, side="right"))
+        if i1 <= i0:
+            raise ValueError(
+                f"Weather.between: no samples in ({start!r}, {stop!r}]; the weather covers "
+                f"{self.datetimes()[0]} to {self.datetimes()[-1]} (local standard time)")
+        return self.isel(i0, i1)
+
+    def _as_time(self, value, name: str) -> float:
+        if isinstance(value, str):
+            year = calendar.year_of(self.start_s - self.step_s, self.location.utc_offset_h)
+            return calendar.parse_local_time(value, year=year, utc_offset_h=self.location.utc_offset_h,
+                                             field=f"Weather.between {name}")
+        return float(value)
+
+    def resample(self, step_s: float) -> "Weather":
+        """The same weather on a finer or coarser grid; see `resample`."""
+        from jbc.sims.weather.resample import resample
+
+        return resample(self, step_s)

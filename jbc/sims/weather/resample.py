@@ -1,0 +1,109 @@
+"""Resampling weather between uniform grids, conserving irradiation.
+
+Finer grid (the step divides the old one): each old interval is split into
+``n`` sub-intervals. Temperatures, humidity and wind are interpolated
+linearly between the old stamps. Irradiances go through a monotone cubic
+(Fritsch-Carlson / PCHIP) interpolant of the *cumulative* irradiation:
+every old interval keeps exactly its energy, no value goes negative, and an
+interval of zeros (night) stays zero.
+
+Coarser grid (the step is a multiple of the old one): irradiances are block
+means, the other series are sampled at the block ends.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from jbc.sims.weather.core import IRRADIANCE_FIELDS, Weather
+
+
+def _pchip_slopes(y: jnp.ndarray) -> jnp.ndarray:
+    """Fritsch-Carlson derivatives of ``y [N+1]`` on a unit-spaced grid."""
+    s = jnp.diff(y)  # [N] secant slopes
+    s_left, s_right = s[:-1], s[1:]
+    same_sign = (s_left * s_right) > 0
+    safe_l = jnp.where(same_sign, s_left, 1.0)
+    safe_r = jnp.where(same_sign, s_right, 1.0)
+    interior = jnp.where(same_sign, 2.0 / (1.0 / safe_l + 1.0 / safe_r), 0.0)
+
+    def end(s0, s1):
+        # scipy's non-centred three-point end condition with its shape checks
+        d = (3.0 * s0 - s1) / 2.0
+        d = jnp.where(jnp.sign(d) != jnp.sign(s0), 0.0, d)
+        return jnp.where((jnp.sign(s0) != jnp.sign(s1)) & (jnp.abs(d) > 3.0 * jnp.abs(s0)), 3.0 * s0, d)
+
+    if s.shape[0] == 1:
+        return jnp.concatenate([s, s])
+    return jnp.concatenate([end(s[0], s[1])[None], interior, end(s[-1], s[-2])[None]])
+
+
+def split_interval_means(means: jnp.ndarray, n: int) -> jnp.ndarray:
+    """Split interval means ``[T]`` into ``n`` sub-interval means each, ``[T * n]``.
+
+    The mean over each group of ``n`` outputs equals the input mean exactly
+    (up to rounding); outputs are non-negative when the inputs are.
+    """
+    means = jnp.asarray(means)
+    cum = jnp.concatenate([jnp.zeros((1,), means.dtype), jnp.cumsum(means)])  # energy / step
+    d = _pchip_slopes(cum)
+    tau = jnp.arange(n + 1, dtype=means.dtype) / n  # [n+1] positions inside each interval
+    h00 = 2 * tau**3 - 3 * tau**2 + 1
+    h10 = tau**3 - 2 * tau**2 + tau
+    h01 = -2 * tau**3 + 3 * tau**2
+    h11 = tau**3 - tau**2
+    e = (h00 * cum[:-1, None] + h10 * d[:-1, None] + h01 * cum[1:, None] + h11 * d[1:, None])  # [T, n+1]
+    # Pin the interval ends to the exact cumulative values so each interval
+    # conserves its energy to rounding.
+    e = e.at[:, 0].set(cum[:-1]).at[:, -1].set(cum[1:])
+    sub = jnp.diff(e, axis=1) * n  # back to means over a sub-interval
+    return jnp.maximum(sub, 0.0).reshape(-1)
+
+
+def _interp_states(x: jnp.ndarray, n: int) -> jnp.ndarray:
+    """Linear interpolation of stamp values ``[T]`` onto ``n`` sub-stamps per interval.
+
+    Sub-stamp ``j`` of interval ``k`` lies at fraction ``(j + 1) / n`` from
+    stamp ``k - 1`` to stamp ``k``; before the first stamp the first value holds.
+    """
+    prev = jnp.concatenate([x[:1], x[:-1]])
+    frac = jnp.arange(1, n + 1, dtype=x.dtype) / n
+    return (prev[:, None] + (x - prev)[:, None] * frac).reshape(-1)
+
+
+def resample(weather: Weather, step_s: float) -> Weather:
+    """``weather`` on a grid of ``step_s`` seconds (see the module docstring).
+
+    ``step_s`` must divide the current step or be a whole multiple of it;
+    the result covers the same intervals. Pure `jax.numpy` on the series,
+    so it runs under ``jit`` (with ``step_s`` static) and is differentiable.
+    """
+    step_s = float(step_s)
+    old = float(weather.step_s)
+    if not step_s > 0:
+        raise ValueError(f"resample: step_s must be positive, got {step_s}")
+    if np.isclose(step_s, old):
+        return weather
+    if step_s < old:
+        n = int(round(old / step_s))
+        if not np.isclose(n * step_s, old):
+            raise ValueError(f"resample: step_s={step_s} s must divide the current step {old} s")
+        series = {
+            k: (split_interval_means(v, n) if k in IRRADIANCE_FIELDS else _interp_states(v, n))
+            for k, v in weather.series().items()
+        }
+        return dataclasses.replace(weather, **series, start_s=weather.start_s - old + step_s, step_s=step_s)
+    n = int(round(step_s / old))
+    if not np.isclose(n * old, step_s):
+        raise ValueError(f"resample: step_s={step_s} s must be a whole multiple of the current step {old} s")
+    t = weather.n_steps - weather.n_steps % n
+    if t == 0:
+        raise ValueError(f"resample: {weather.n_steps} samples are fewer than one block of {n}")
+    series = {
+        k: (v[:t].reshape(-1, n).mean(axis=1) if k in IRRADIANCE_FIELDS else v[n - 1:t:n])
+        for k, v in weather.series().items()
+    }
+    return dataclasses.replace(weather, **series, start_s=weather.start_s + (n - 1) * old, step_s=step_s)

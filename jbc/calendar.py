@@ -71,3 +71,33 @@ def split_days(t_s) -> tuple[np.ndarray, np.ndarray]:
     t = np.asarray(t_s, dtype=np.float64)
     days = np.floor(t / SECONDS_PER_DAY)
     return days, t - days * SECONDS_PER_DAY
+
+
+def interval_range(start_s: float, step_s: float, n: int, start, stop, *,
+                   utc_offset_h: float = 0.0, what: str = "between") -> tuple[int, int]:
+    """Index range ``[i0, i1)`` of the samples stamped in ``(start, stop]``.
+
+    On the grid ``start_s + k * step_s`` (``k < n``), these are the intervals
+    lying inside ``[start, stop]``. ``start``/``stop`` are UTC POSIX seconds
+    or local-time strings for `parse_local_time`; a date without a year
+    takes the year of the first interval. Raises ``ValueError`` (prefixed
+    with ``what``) for an empty or reversed range.
+    """
+    year = year_of(start_s - step_s, utc_offset_h)
+
+    def as_time(value, name):
+        if isinstance(value, str):
+            return parse_local_time(value, year=year, utc_offset_h=utc_offset_h, field=f"{what} {name}")
+        return float(value)
+
+    t0, t1 = as_time(start, "start"), as_time(stop, "stop")
+    if t1 <= t0:
+        raise ValueError(f"{what}: stop ({stop!r}) must be after start ({start!r})")
+    t = start_s + step_s * np.arange(n, dtype=np.float64)
+    i0 = int(np.searchsorted(t, t0 + 1e-6, side="left"))
+    i1 = int(np.searchsorted(t, t1 + 1e-6, side="left"))
+    if i1 <= i0:
+        first, last = to_datetime64(t[[0, -1]], utc_offset_h) if n else ("-", "-")
+        raise ValueError(f"{what}: no samples in ({start!r}, {stop!r}]; the data covers the intervals "
+                         f"ending {first} to {last} (local standard time)")
+    return i0, i1

@@ -161,28 +161,12 @@ class Weather:
         a date without a year taking the year of the first sample. So
         ``between("02-01", "04-01")`` is February and March.
         """
-        t0 = self._as_time(start, "start")
-        t1 = self._as_time(stop, "stop")
-        if t1 <= t0:
-            raise ValueError(f"Weather.between: stop ({stop!r}) must be after start ({start!r})")
-        t = self.times_s()
-        i0 = int(np.searchsorted(t, t0, side="right"))
-        i1 = int(np.searchsorted(t, t1, side="right"))
-        if i1 <= i0:
-            raise ValueError(
-                f"Weather.between: no samples in ({start!r}, {stop!r}]; the weather covers "
-                f"{self.datetimes()[0]} to {self.datetimes()[-1]} (local standard time)")
+        i0, i1 = calendar.interval_range(self.start_s, self.step_s, self.n_steps, start, stop,
+                                         utc_offset_h=self.location.utc_offset_h, what="Weather.between")
         return self.isel(i0, i1)
-
-    def _as_time(self, value, name: str) -> float:
-        if isinstance(value, str):
-            year = calendar.year_of(self.start_s - self.step_s, self.location.utc_offset_h)
-            return calendar.parse_local_time(value, year=year, utc_offset_h=self.location.utc_offset_h,
-                                             field=f"Weather.between {name}")
-        return float(value)
 
     def resample(self, step_s: float) -> "Weather":
         """The same weather on a finer or coarser grid; see `resample`."""
-        from jbc.sims.weather.resample import resample
+        from jbc.sims.weather.resampling import resample
 
         return resample(self, step_s)

@@ -1,0 +1,363 @@
+"""The channel vocabulary of jbc and the `Trajectory` container.
+
+Channels (DESIGN.md): 9 controls ``u_c``, 3 disturbances ``u_nc``, 8 zone
+temperatures ``y``, the thermal electric power ``z`` and a few recorded
+powers. Their order is fixed: model inputs are ``u = (u_c, u_nc)``.
+
+A `Trajectory` holds named channels ``[T, n]`` on a uniform time grid whose
+stamps mark interval ends (`jbc.calendar`): temperatures are end-of-interval
+values, powers interval means.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Mapping, Sequence
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jbc import calendar
+
+FORMAT = "jbc.trajectory"
+FORMAT_VERSION = 1
+#: ``sp_tank_i <= sp_hp - TANK_HP_MARGIN_K`` (the heat pump must be able to charge the tanks).
+TANK_HP_MARGIN_K = 5.0
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One named signal: unit, admissible range ``[low, high]``, group."""
+
+    name: str
+    unit: str
+    low: float
+    high: float
+    group: str
+    description: str
+
+
+def _channels() -> dict[str, Channel]:
+    rows = []
+    rows += [(f"sp_zone_{i}", "degC", 19.0, 25.0, "control", f"thermostat setpoint of apartment {i}")
+             for i in range(1, 5)]
+    rows += [(f"sp_tank_{i}", "degC", 35.0, 50.0, "control", f"bottom setpoint of hot-water tank {i}")
+             for i in range(1, 5)]
+    rows += [("sp_hp", "degC", 40.0, 55.0, "control", "heat-pump supply water setpoint")]
+    rows += [("ghi", "W/m2", 0.0, 1500.0, "disturbance", "global horizontal irradiance"),
+             ("t_out", "degC", -90.0, 60.0, "disturbance", "outdoor dry-bulb temperature"),
+             ("rh", "%", 0.0, 100.0, "disturbance", "outdoor relative humidity")]
+    rows += [(f"t_zone_{j}", "degC", -50.0, 100.0, "output",
+              f"air temperature of zone {j} (apartment {(j + 1) // 2}, {'day' if j % 2 else 'night'} zone)")
+             for j in range(1, 9)]
+    rows += [("p_th", "kW", 0.0, np.inf, "nonlinear",
+              "electric power of the thermal systems (heat pump, tank heaters, pumps, fans)")]
+    rows += [("p_other", "kW", 0.0, np.inf, "recorded", "appliances and lighting"),
+             ("p_pv", "kW", 0.0, np.inf, "recorded", "PV AC production"),
+             ("p_el", "kW", 0.0, np.inf, "recorded", "building electric demand, p_th + p_other")]
+    return {r[0]: Channel(*r) for r in rows}
+
+
+#: Every channel of the vocabulary, in the fixed order.
+CHANNELS: Mapping[str, Channel] = _channels()
+CONTROLS: tuple[str, ...] = tuple(n for n, c in CHANNELS.items() if c.group == "control")
+DISTURBANCES: tuple[str, ...] = ("ghi", "t_out", "rh")
+OUTPUTS: tuple[str, ...] = tuple(f"t_zone_{j}" for j in range(1, 9))
+NONLINEAR: tuple[str, ...] = ("p_th",)
+RECORDED: tuple[str, ...] = ("p_other", "p_pv", "p_el")
+#: Model input ``u = (u_c, u_nc)``, 12 channels.
+MODEL_INPUTS: tuple[str, ...] = CONTROLS + DISTURBANCES
+
+
+def channel(name: str) -> Channel:
+    """The registered `Channel` called ``name``; ``ValueError`` suggesting close names."""
+    try:
+        return CHANNELS[name]
+    except KeyError:
+        close = difflib.get_close_matches(name, list(CHANNELS), n=3)
+        hint = f"; did you mean {', '.join(close)}?" if close else ""
+        raise ValueError(f"unknown channel {name!r}{hint} (known: {', '.join(CHANNELS)})") from None
+
+
+def check_controls(u_c, *, name: str = "u_c") -> None:
+    """Check controls ``[..., 9]`` (order `CONTROLS`) against ranges and the tank rule.
+
+    Raises ``ValueError`` naming the channel, the first offending index and
+    the expected range. Host-side (not for jitted code).
+    """
+    u = np.asarray(u_c, dtype=np.float64)
+    if u.ndim < 1 or u.shape[-1] != len(CONTROLS):
+        raise ValueError(f"{name}: expected shape [..., {len(CONTROLS)}] in the order {CONTROLS}, got {u.shape}")
+    flat = u.reshape(-1, len(CONTROLS))
+    for j, ch in enumerate(CONTROLS):
+        c = CHANNELS[ch]
+        bad = ~np.isfinite(flat[:, j]) | (flat[:, j] < c.low) | (flat[:, j] > c.high)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"{name}: {ch} at index {i} is {flat[i, j]}; expected [{c.low}, {c.high}] {c.unit}")
+    hp = flat[:, CONTROLS.index("sp_hp")]
+    for k in range(1, 5):
+        tank = flat[:, CONTROLS.index(f"sp_tank_{k}")]
+        bad = tank > hp - TANK_HP_MARGIN_K + 1e-9
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"{name}: sp_tank_{k} at index {i} is {tank[i]} but sp_hp is {hp[i]}; "
+                             f"expected sp_tank_{k} <= sp_hp - {TANK_HP_MARGIN_K:g}")
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Trajectory:
+    """Named channels ``values [T, n]`` on a uniform time grid.
+
+    Attributes:
+      values: ``[T, n]`` (a batch ``[B, T, n]`` under `vmap`).
+      channels: channel names, ``n`` of them (static).
+      units: the unit of each channel (static).
+      start_s: UTC POSIX time of the first sample, the end of its interval (static).
+      step_s: step in seconds (static).
+      utc_offset_h: local standard time minus UTC, for display and dates (static).
+    """
+
+    values: jax.Array
+    channels: tuple[str, ...] = field(metadata=dict(static=True))
+    units: tuple[str, ...] = field(metadata=dict(static=True))
+    start_s: float = field(metadata=dict(static=True))
+    step_s: float = field(metadata=dict(static=True))
+    utc_offset_h: float = field(default=0.0, metadata=dict(static=True))
+
+    @classmethod
+    def from_columns(cls, columns: Mapping[str, jax.typing.ArrayLike], *, start_s: float, step_s: float,
+                     utc_offset_h: float = 0.0, units: Mapping[str, str] | None = None) -> "Trajectory":
+        """Build from ``{name: [T]}``; units from the registry unless given.
+
+        A channel outside the registry needs its unit in ``units``.
+        """
+        units = dict(units or {})
+        names = tuple(columns)
+        us = []
+        for n in names:
+            if n in units:
+                us.append(units[n])
+            elif n in CHANNELS:
+                us.append(CHANNELS[n].unit)
+            else:
+                raise ValueError(f"Trajectory.from_columns: channel {n!r} is not registered; give its unit "
+                                 f"in units={{{n!r}: ...}}")
+        cols = [jnp.asarray(columns[n]) for n in names]
+        lengths = {c.shape for c in cols}
+        if len(lengths) != 1 or len(next(iter(lengths))) != 1:
+            raise ValueError("Trajectory.from_columns: expected every column of shape [T], got "
+                             + ", ".join(f"{n}: {c.shape}" for n, c in zip(names, cols)))
+        return cls(jnp.stack(cols, axis=-1), names, tuple(us), float(start_s), float(step_s),
+                   float(utc_offset_h)).validate()
+
+    # -- checks ------------------------------------------------------------
+    def validate(self) -> "Trajectory":
+        """Check shapes, names, finiteness; returns ``self``. Host-side."""
+        v = np.asarray(self.values)
+        if v.ndim != 2 or v.shape[1] != len(self.channels):
+            raise ValueError(f"Trajectory.values: expected shape [T, {len(self.channels)}] for channels "
+                             f"{self.channels}, got {v.shape}")
+        if len(self.units) != len(self.channels):
+            raise ValueError(f"Trajectory.units: expected {len(self.channels)} units, got {len(self.units)}")
+        if len(set(self.channels)) != len(self.channels):
+            dup = sorted({c for c in self.channels if self.channels.count(c) > 1})
+            raise ValueError(f"Trajectory.channels: duplicate names {dup}")
+        if not (self.step_s > 0 and np.isfinite(self.start_s)):
+            raise ValueError(f"Trajectory: expected finite start_s and positive step_s, got "
+                             f"{self.start_s}, {self.step_s}")
+        bad = ~np.isfinite(v)
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            raise ValueError(f"Trajectory: channel {self.channels[j]!r} is {v[i, j]} at sample {i} "
+                             f"({self.datetimes()[i]}); expected finite values")
+        return self
+
+    # -- time axis ---------------------------------------------------------
+    @property
+    def n_steps(self) -> int:
+        return int(np.shape(self.values)[-2])
+
+    def times_s(self) -> np.ndarray:
+        """UTC POSIX seconds of every sample, float64 ``[T]``."""
+        return self.start_s + self.step_s * np.arange(self.n_steps, dtype=np.float64)
+
+    def datetimes(self) -> np.ndarray:
+        """Local standard time of every sample, ``datetime64[s]`` ``[T]``."""
+        return calendar.to_datetime64(self.times_s(), self.utc_offset_h)
+
+    @property
+    def end_s(self) -> float:
+        """Stamp of the last sample."""
+        return self.start_s + (self.n_steps - 1) * self.step_s
+
+    # -- access ------------------------------------------------------------
+    def index(self, name: str) -> int:
+        """Column of channel ``name``; ``ValueError`` listing those present."""
+        try:
+            return self.channels.index(name)
+        except ValueError:
+            close = difflib.get_close_matches(name, self.channels, n=3)
+            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise ValueError(f"Trajectory has no channel {name!r}{hint}; it holds {', '.join(self.channels)}") \
+                from None
+
+    def __getitem__(self, name: str) -> jax.Array:
+        """Channel ``name`` as ``[T]``."""
+        return self.values[..., self.index(name)]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.channels
+
+    def array(self, names: Sequence[str]) -> jax.Array:
+        """Channels ``names`` stacked in that order, ``[T, len(names)]``."""
+        idx = [self.index(n) for n in names]
+        return self.values[..., jnp.asarray(idx)] if idx else self.values[..., :0]
+
+    def select(self, names: Iterable[str]) -> "Trajectory":
+        """A trajectory with only ``names``, in that order."""
+        names = tuple(names)
+        idx = [self.index(n) for n in names]
+        return dataclasses.replace(self, values=self.array(names), channels=names,
+                                   units=tuple(self.units[i] for i in idx))
+
+    def columns(self) -> dict[str, jax.Array]:
+        """``{name: [T]}`` for every channel."""
+        return {n: self.values[..., j] for j, n in enumerate(self.channels)}
+
+    def isel(self, start: int, stop: int) -> "Trajectory":
+        """Samples ``start:stop`` of the time axis."""
+        i0, i1, _ = slice(start, stop).indices(self.n_steps)
+        return dataclasses.replace(self, values=self.values[..., i0:i1, :], start_s=self.start_s + i0 * self.step_s)
+
+    def between(self, start: str | float, stop: str | float) -> "Trajectory":
+        """Samples stamped in ``(start, stop]`` (POSIX seconds or local dates, as `Weather.between`)."""
+        i0, i1 = calendar.interval_range(self.start_s, self.step_s, self.n_steps, start, stop,
+                                         utc_offset_h=self.utc_offset_h, what="Trajectory.between")
+        return self.isel(i0, i1)
+
+    # -- files ---------------------------------------------------------------
+    def to_hdf5(self, target: str | Path | h5py.Group, name: str = "trajectory",
+                attrs: Mapping[str, object] | None = None) -> None:
+        """Write as group ``name`` of an HDF5 file (path, replaced) or open group.
+
+        The group holds dataset ``values [T, n]`` and attributes ``format``,
+        ``format_version``, ``channels``, ``units``, ``start_s``, ``step_s``,
+        ``utc_offset_h``, ``start_local`` and any ``attrs`` given.
+        """
+        if isinstance(target, h5py.Group):
+            self._write_group(target, name, attrs)
+            return
+        path = Path(target)
+        tmp = path.with_name(path.name + ".tmp")
+        with h5py.File(tmp, "w") as f:
+            self._write_group(f, name, attrs)
+        tmp.replace(path)  # atomic: an interrupted write never leaves a half file
+
+    def _write_group(self, parent: h5py.Group, name: str, attrs) -> None:
+        if name in parent:
+            del parent[name]
+        g = parent.create_group(name)
+        g.create_dataset("values", data=np.asarray(self.values), compression="gzip", compression_opts=4)
+        g.attrs.update(format=FORMAT, format_version=FORMAT_VERSION, channels=list(self.channels),
+                       units=list(self.units), start_s=self.start_s, step_s=self.step_s,
+                       utc_offset_h=self.utc_offset_h,
+                       start_local=str(self.datetimes()[0]) if self.n_steps else "")
+        for k, v in (attrs or {}).items():
+            g.attrs[k] = v
+
+    @classmethod
+    def from_hdf5(cls, source: str | Path | h5py.Group, name: str = "trajectory") -> "Trajectory":
+        """Read what `to_hdf5` wrote; ``ValueError`` for a wrong or corrupt file."""
+        if isinstance(source, h5py.Group):
+            return cls._read_group(source, name, source.file.filename)
+        path = Path(source)
+        if not path.is_file():
+            raise ValueError(f"Trajectory.from_hdf5: no such file {path}")
+        try:
+            f = h5py.File(path, "r")
+        except OSError as err:
+            raise ValueError(f"Trajectory.from_hdf5: {path} is not a readable HDF5 file ({err})") from None
+        with f:
+            return cls._read_group(f, name, path)
+
+    @classmethod
+    def _read_group(cls, parent: h5py.Group, name: str, where) -> "Trajectory":
+        if name not in parent:
+            raise ValueError(f"{where}: no group {name!r} (has {', '.join(parent) or 'nothing'})")
+        g = parent[name]
+        fmt = g.attrs.get("format")
+        if fmt != FORMAT:
+            raise ValueError(f"{where}/{name}: format attribute is {fmt!r}, expected {FORMAT!r}")
+        version = int(g.attrs.get("format_version", -1))
+        if version > FORMAT_VERSION or version < 1:
+            raise ValueError(f"{where}/{name}: format_version {version} is not supported "
+                             f"(this jbc reads 1..{FORMAT_VERSION})")
+        try:
+            values = np.asarray(g["values"])
+            traj = cls(jnp.asarray(values), tuple(str(c) for c in g.attrs["channels"]),
+                       tuple(str(u) for u in g.attrs["units"]), float(g.attrs["start_s"]),
+                       float(g.attrs["step_s"]), float(g.attrs["utc_offset_h"]))
+        except KeyError as err:
+            raise ValueError(f"{where}/{name}: missing {err}; the file is incomplete or corrupt") from None
+        return traj.validate()
+
+    def to_csv(self, path: str | Path) -> None:
+        """Write a CSV: local time, UTC POSIX seconds, then ``name [unit]`` columns."""
+        v = np.asarray(self.values)
+        stamps = self.datetimes().astype(str)
+        head = ["time_local", "time_utc_s"] + [f"{c} [{u}]" for c, u in zip(self.channels, self.units)]
+        with open(path, "w", encoding="utf-8") as fh:
+            fh.write(",".join(head) + "\n")
+            for k in range(self.n_steps):
+                fh.write(f"{stamps[k]},{self.start_s + k * self.step_s:.0f},"
+                         + ",".join(f"{x:.6g}" for x in v[k]) + "\n")
+
+
+def _same_time(a: float, b: float) -> bool:
+    """Equal POSIX stamps up to a millisecond (``np.isclose`` is relative: useless here)."""
+    return abs(a - b) < 1e-3
+
+
+def concatenate(parts: Sequence[Trajectory]) -> Trajectory:
+    """Join trajectories in time; each must start one step after the previous ends.
+
+    All parts need the same channels, units and step.
+    """
+    if not parts:
+        raise ValueError("concatenate: expected at least one trajectory")
+    first = parts[0]
+    for k, p in enumerate(parts[1:], start=1):
+        if p.channels != first.channels or p.units != first.units:
+            raise ValueError(f"concatenate: part {k} has channels {p.channels}, expected {first.channels}")
+        if not np.isclose(p.step_s, first.step_s):
+            raise ValueError(f"concatenate: part {k} has step {p.step_s} s, expected {first.step_s} s")
+        prev = parts[k - 1]
+        if not _same_time(p.start_s, prev.end_s + prev.step_s):
+            raise ValueError(f"concatenate: part {k} starts at {p.datetimes()[0]}, expected one step after "
+                             f"part {k - 1} ends ({prev.datetimes()[-1]})")
+    return dataclasses.replace(first, values=jnp.concatenate([p.values for p in parts], axis=-2))
+
+
+def merge(parts: Sequence[Trajectory]) -> Trajectory:
+    """Put the channels of several trajectories on one time axis side by side."""
+    if not parts:
+        raise ValueError("merge: expected at least one trajectory")
+    first = parts[0]
+    for k, p in enumerate(parts[1:], start=1):
+        if p.n_steps != first.n_steps or not _same_time(p.start_s, first.start_s) \
+                or not np.isclose(p.step_s, first.step_s):
+            raise ValueError(f"merge: part {k} covers {p.n_steps} samples of {p.step_s} s from "
+                             f"{p.datetimes()[0]}, expected the time axis of part 0")
+    out = dataclasses.replace(first, values=jnp.concatenate([p.values for p in parts], axis=-1),
+                              channels=sum((p.channels for p in parts), ()),
+                              units=sum((p.units for p in parts), ()))
+    if len(set(out.channels)) != len(out.channels):
+        raise ValueError(f"merge: channel names collide: {out.channels}")
+    return out

@@ -1,0 +1,26 @@
+"""Boundary checks shared by the public front doors (never inside jitted code)."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+
+def is_concrete(*trees) -> bool:
+    """True when no leaf of ``trees`` is a tracer (so values can be checked)."""
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(trees))
+
+
+def check_range(owner: str, name: str, value, lo: float, hi: float, *, lo_open: bool = False,
+                hi_open: bool = False) -> None:
+    """Raise ``ValueError`` naming ``owner.name`` unless every element is finite and in range.
+
+    Traced values are skipped (their values are unknown until run time).
+    """
+    if isinstance(value, jax.core.Tracer):
+        return
+    v = np.asarray(value, dtype=np.float64)
+    bad = ~np.isfinite(v) | (v <= lo if lo_open else v < lo) | (v >= hi if hi_open else v > hi)
+    if np.any(bad):
+        lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
+        raise ValueError(f"{owner}.{name}: expected finite values in {lb}{lo}, {hi}{rb}, got {v}")

@@ -1,0 +1,1 @@
+"""Evaluation: forecast metrics, control KPIs, tables and figures."""

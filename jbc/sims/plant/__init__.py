@@ -1,0 +1,74 @@
+"""The JAX re-creation of the paper's EnergyPlus building (Energym "Apartments").
+
+Eight zones on four floors, fan coils on a heat-pump loop, four stratified
+hot-water tanks, schedules and PV; see `core` for the step and
+`params` for every default and its source.
+"""
+
+from jbc.sims.plant.core import (
+    DIAGNOSTICS,
+    PLANT_CHANNELS,
+    PLANT_UNITS,
+    PlantState,
+    StepOut,
+    advance,
+    initial_state,
+    prepare,
+    simulate,
+    simulate_chunked,
+    step,
+    stored_heat_j,
+)
+from jbc.sims.plant.drivers import (
+    BLOCK_CHANNELS,
+    CONTROL_STEP_S,
+    PLANT_STEP_S,
+    SUBSTEPS,
+    Drivers,
+    drivers_to_blocks,
+    make_drivers,
+)
+from jbc.sims.plant.params import (
+    EnvelopeParams,
+    FanCoilParams,
+    GainParams,
+    GroundParams,
+    HeatPumpParams,
+    LoopParams,
+    PlantParams,
+    TankParams,
+    default_params,
+    energyplus_params,
+)
+
+__all__ = [
+    "BLOCK_CHANNELS",
+    "CONTROL_STEP_S",
+    "DIAGNOSTICS",
+    "Drivers",
+    "EnvelopeParams",
+    "FanCoilParams",
+    "GainParams",
+    "GroundParams",
+    "HeatPumpParams",
+    "LoopParams",
+    "PLANT_CHANNELS",
+    "PLANT_STEP_S",
+    "PLANT_UNITS",
+    "PlantParams",
+    "PlantState",
+    "StepOut",
+    "SUBSTEPS",
+    "TankParams",
+    "advance",
+    "default_params",
+    "drivers_to_blocks",
+    "energyplus_params",
+    "initial_state",
+    "make_drivers",
+    "prepare",
+    "simulate",
+    "simulate_chunked",
+    "step",
+    "stored_heat_j",
+]

@@ -1,0 +1,177 @@
+"""Exogenous inputs of the plant, one row per 3-minute step, precomputed outside the scan.
+
+`make_drivers` resamples the weather to the plant step (irradiation
+conserved, `jbc.sims.weather.resample`), and evaluates vectorised: solar
+gains per zone through the windows and opaque surfaces, internal gains from
+the IDF's schedules (`jbc.sims.plant.loads`, read at each interval's
+midpoint in local standard time), appliance and lighting power, PV power
+(`jbc.sims.pv.pv_power`), hot-water draws and the mains temperature. The
+plant step reads one row; the 15-minute view for forecasts is
+`drivers_to_blocks`.
+
+Time: row ``n`` is the interval ``(t_n - 180 s, t_n]`` with
+``t_n = start_s + n * step_s`` (UTC POSIX seconds): irradiance, gains and
+powers are its means, ``t_out`` and ``rh`` the values at ``t_n``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jbc import signals
+from jbc.sims import pv as _pv
+from jbc.sims.plant import envelope, loads
+from jbc.sims.plant.params import PlantParams
+
+PLANT_STEP_S = 180.0
+CONTROL_STEP_S = 900.0
+SUBSTEPS = 5
+_STATIC = dict(static=True)
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Drivers:
+    """Everything exogenous per plant step; leaves ``[N, ...]`` (or one step without the axis).
+
+    Attributes:
+      t_out: outdoor temperature ``[N]``, degC.
+      rh: outdoor relative humidity ``[N]``, %.
+      ghi: global horizontal irradiance ``[N]``, W/m2.
+      q_solar_w: solar heat per zone (windows + opaque surfaces) ``[N, 8]``, W.
+      q_int_w: internal sensible heat per zone (people, lights, appliances) ``[N, 8]``, W.
+      q_int_rad_w: its radiant part, to the mass node ``[N, 8]``, W.
+      p_other_kw: appliances and lighting electricity ``[N]``, kW.
+      p_pv_kw: PV AC power ``[N]``, kW.
+      dhw_m3_s: hot-water draw per tank at the 60 degC target ``[N, 4]``, m3/s.
+      t_mains_c: cold-water temperature ``[N]``, degC.
+      inf_extra: infiltration above the winter rate, as a multiple of it ``[N]``
+        (1 at summer nights, else 0).
+      start_s: UTC POSIX end of the first interval (static).
+      step_s: 180 (static).
+      utc_offset_h: local standard time minus UTC (static).
+    """
+
+    t_out: jax.Array
+    rh: jax.Array
+    ghi: jax.Array
+    q_solar_w: jax.Array
+    q_int_w: jax.Array
+    q_int_rad_w: jax.Array
+    p_other_kw: jax.Array
+    p_pv_kw: jax.Array
+    dhw_m3_s: jax.Array
+    t_mains_c: jax.Array
+    inf_extra: jax.Array
+    start_s: float = field(metadata=_STATIC)
+    step_s: float = field(default=PLANT_STEP_S, metadata=_STATIC)
+    utc_offset_h: float = field(default=0.0, metadata=_STATIC)
+
+    @property
+    def n_steps(self) -> int:
+        return int(np.shape(self.t_out)[0])
+
+    def times_s(self) -> np.ndarray:
+        """UTC POSIX interval ends ``[N]`` (float64)."""
+        return self.start_s + self.step_s * np.arange(self.n_steps, dtype=np.float64)
+
+    def isel(self, start: int, stop: int) -> "Drivers":
+        """Steps ``start:stop`` (Python slice semantics)."""
+        i0, i1, _ = slice(start, stop).indices(self.n_steps)
+        arrays = {f.name: getattr(self, f.name)[i0:i1] for f in dataclasses.fields(self)
+                  if not f.metadata.get("static")}
+        return dataclasses.replace(self, **arrays, start_s=self.start_s + i0 * self.step_s)
+
+    def at(self, i) -> "Drivers":
+        """One step (leaves without the time axis), as `jbc.sims.plant.step` takes it."""
+        return jax.tree_util.tree_map(lambda x: x[i], self)
+
+
+def _checked_weather(weather):
+    if not hasattr(weather, "resample") or not hasattr(weather, "t_out"):
+        raise ValueError(f"make_drivers: weather: expected a jbc.sims.weather.Weather, got {type(weather).__name__}")
+    if not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(weather)):
+        weather.validate()
+    if not (weather.step_s % PLANT_STEP_S == 0 or PLANT_STEP_S % weather.step_s == 0):
+        raise ValueError(f"make_drivers: weather step {weather.step_s} s must divide or be a multiple of "
+                         f"{PLANT_STEP_S:g} s")
+    w = weather.resample(PLANT_STEP_S)
+    if w.wind is None:
+        raise ValueError("make_drivers: weather.wind is None; the PV cell temperature needs wind "
+                         "(replace it with a constant series, e.g. dataclasses.replace(w, wind=...))")
+    return w
+
+
+def make_drivers(params: PlantParams, weather) -> Drivers:
+    """Drivers for every 3-minute step of ``weather`` (host-side, vectorised).
+
+    Args:
+      params: `PlantParams` (solar apertures, gains, PV, draws).
+      weather: `jbc.sims.weather.Weather` on any step dividing or divided by
+        180 s; resampled with ``weather.resample(180.0)``.
+
+    Returns:
+      `Drivers` with ``N`` rows, the resampled weather's time axis.
+
+    Raises:
+      ValueError: malformed weather (shape, NaN, range), an incompatible
+        step, or no wind series.
+    """
+    w = _checked_weather(weather)
+    dtype = jnp.result_type(w.ghi)
+    utc = float(w.location.utc_offset_h)
+    t_mid = w.times_s() - 0.5 * w.step_s
+    hour, month, doy = loads.local_hours(t_mid, utc)
+    g = params.gains
+    ghi = jnp.asarray(w.ghi, dtype)
+
+    q_win, q_opaque = envelope.solar_gains_w(params.envelope, w)
+    people = jnp.asarray(loads.hourly(loads.PEOPLE, hour), dtype) * g.people_w
+    dim = 1.0 - g.daylit[None, :] * g.daylight_cut * (1.0 - jnp.exp(-ghi / g.daylight_ghi_w_m2))[:, None]
+    lights = jnp.asarray(loads.hourly(loads.LIGHTS, hour), dtype) * (g.lights_w_per_m2 * g.floor_area_m2) * dim
+    appliances = jnp.asarray(loads.hourly(loads.APPLIANCES, hour), dtype)
+    q_int = people + lights + g.appliance_heat * appliances
+    q_rad = g.people_radiant * people + g.lights_radiant * lights
+    dhw = jnp.asarray(loads.hourly(loads.DHW_FRACTION, hour), dtype) * params.tanks.peak_draw_m3_s
+    inf = loads.infiltration_schedule(hour, month) / loads.INFILTRATION_WINTER - 1.0
+    return Drivers(
+        t_out=jnp.asarray(w.t_out, dtype), rh=jnp.asarray(w.rh, dtype), ghi=ghi,
+        q_solar_w=q_win + q_opaque, q_int_w=q_int, q_int_rad_w=q_rad,
+        p_other_kw=(jnp.sum(lights, axis=1) + jnp.sum(appliances, axis=1)) * 1e-3,
+        p_pv_kw=jnp.asarray(_pv.pv_power(params.pv, w), dtype),
+        dhw_m3_s=dhw, t_mains_c=jnp.asarray(loads.mains_temperature_c(doy), dtype),
+        inf_extra=jnp.asarray(inf, dtype),
+        start_s=float(w.start_s), step_s=PLANT_STEP_S, utc_offset_h=utc,
+    )
+
+
+def to_blocks(x, n_blocks: int):
+    """``[N, ...]`` -> ``[n_blocks, 5, ...]`` (the first ``5 n_blocks`` rows)."""
+    return x[: n_blocks * SUBSTEPS].reshape((n_blocks, SUBSTEPS) + x.shape[1:])
+
+
+BLOCK_CHANNELS = ("ghi", "t_out", "rh", "p_pv", "p_other")
+
+
+def drivers_to_blocks(drivers: Drivers) -> signals.Trajectory:
+    """The 15-minute view of the exogenous channels, as perfect forecasts.
+
+    ``ghi``, ``p_pv`` and ``p_other`` are block means, ``t_out`` and ``rh``
+    the values at each block's end; block ``k`` covers steps ``5k..5k+4``
+    and is stamped at the end of step ``5k+4``. Channels `BLOCK_CHANNELS`.
+    """
+    k = drivers.n_steps // SUBSTEPS
+    if k == 0:
+        raise ValueError(f"drivers_to_blocks: {drivers.n_steps} steps are fewer than one block of {SUBSTEPS}")
+    cols = [to_blocks(drivers.ghi, k).mean(axis=1), to_blocks(drivers.t_out, k)[:, -1],
+            to_blocks(drivers.rh, k)[:, -1], to_blocks(drivers.p_pv_kw, k).mean(axis=1),
+            to_blocks(drivers.p_other_kw, k).mean(axis=1)]
+    return signals.Trajectory(values=jnp.stack(cols, axis=-1), channels=BLOCK_CHANNELS,
+                              units=tuple(signals.CHANNELS[c].unit for c in BLOCK_CHANNELS),
+                              start_s=drivers.start_s + (SUBSTEPS - 1) * drivers.step_s,
+                              step_s=CONTROL_STEP_S, utc_offset_h=drivers.utc_offset_h)

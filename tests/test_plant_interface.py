@@ -1,0 +1,155 @@
+"""The plant's public surface: names, channels, shapes, time axes, block views, validation."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jbc import calendar, signals
+from jbc.sims import plant
+from jbc.sims.weather import BARCELONA, Weather
+from tests.helpers import assert_allclose
+
+PUBLIC = {
+    "BLOCK_CHANNELS", "CONTROL_STEP_S", "DIAGNOSTICS", "Drivers", "EnvelopeParams", "FanCoilParams",
+    "GainParams", "GroundParams", "HeatPumpParams", "LoopParams", "PLANT_CHANNELS", "PLANT_STEP_S",
+    "PLANT_UNITS", "PlantParams", "PlantState", "StepOut", "SUBSTEPS", "TankParams", "advance",
+    "default_params", "drivers_to_blocks", "energyplus_params", "initial_state", "make_drivers", "prepare",
+    "simulate", "simulate_chunked", "step", "stored_heat_j",
+}
+RB20 = np.array([20.0] * 4 + [40.0] * 4 + [50.0])
+
+
+def const_weather(t_out=5.0, days=3, ghi=0.0, start="2017-01-10", wind=2.0) -> Weather:
+    """Hourly weather, constant in time (diffuse-only sun), from local midnight of ``start``."""
+    n = 24 * days
+    start_s = calendar.parse_local_time(start, year=2017, utc_offset_h=1.0) + 3600.0
+    f = lambda v: jnp.full((n,), float(v))  # noqa: E731
+    return Weather(ghi=f(ghi), dni=f(0.0), dhi=f(ghi), t_out=f(t_out), rh=f(70.0),
+                   wind=None if wind is None else f(wind), location=BARCELONA, start_s=start_s, step_s=3600.0)
+
+
+@pytest.fixture(scope="module")
+def params():
+    return plant.default_params()
+
+
+@pytest.fixture(scope="module")
+def drivers(params):
+    return plant.make_drivers(params, const_weather(days=3, ghi=150.0))
+
+
+def test_public_names_are_pinned():
+    assert set(plant.__all__) == PUBLIC
+    for name in PUBLIC:
+        assert hasattr(plant, name)
+
+
+def test_constants_and_channel_order():
+    assert (plant.PLANT_STEP_S, plant.CONTROL_STEP_S, plant.SUBSTEPS) == (180.0, 900.0, 5)
+    head = signals.CONTROLS + signals.DISTURBANCES + signals.OUTPUTS + ("p_th", "p_other", "p_pv", "p_el")
+    assert plant.PLANT_CHANNELS[:len(head)] == head
+    assert len(set(plant.PLANT_CHANNELS)) == len(plant.PLANT_CHANNELS)
+    assert len(plant.PLANT_UNITS) == len(plant.PLANT_CHANNELS)
+    for name, unit in zip(plant.PLANT_CHANNELS, plant.PLANT_UNITS):
+        if name in signals.CHANNELS:
+            assert unit == signals.CHANNELS[name].unit, name
+    units = dict(zip(plant.PLANT_CHANNELS, plant.PLANT_UNITS))
+    assert units["t_tank_3_sensor"] == "degC" and units["q_fc_8"] == "kW" and units["hp_on_frac"] == "1"
+
+
+def test_make_drivers_shapes_and_time_axis(params, drivers):
+    w = const_weather(days=3, ghi=150.0)
+    n = 3 * 480
+    assert drivers.n_steps == n
+    for name in ("t_out", "rh", "ghi", "p_other_kw", "p_pv_kw", "t_mains_c", "inf_extra"):
+        assert getattr(drivers, name).shape == (n,), name
+    for name in ("q_solar_w", "q_int_w", "q_int_rad_w"):
+        assert getattr(drivers, name).shape == (n, 8), name
+    assert drivers.dhw_m3_s.shape == (n, 4)
+    assert drivers.step_s == 180.0 and drivers.utc_offset_h == 1.0
+    assert drivers.start_s == w.start_s - 3600.0 + 180.0
+    # Schedules: no appliances before 08:00, the IDF's daily appliance total per day.
+    hours = (np.arange(n) * 3 % 1440) / 60.0  # start of each interval, local hours
+    p_other = np.asarray(drivers.p_other_kw)
+    assert np.all(p_other[(hours >= 0) & (hours < 6)] == 0.0)
+    kwh_app = p_other[:480].sum() * 0.05
+    assert 29.4 < kwh_app < 29.4 + 8.4  # appliances + lights (dimmed by daylight)
+    dhw_l_day = np.asarray(drivers.dhw_m3_s)[:480].sum(axis=0) * 180.0 * 1e3
+    assert_allclose(dhw_l_day, [54.3, 104.8, 83.2, 83.2], rtol=5e-3)  # loosened: rounded litres
+    assert np.all(np.asarray(drivers.q_solar_w) >= 0.0) and np.all(np.asarray(drivers.q_int_rad_w) >= 0.0)
+    assert np.all(np.asarray(drivers.q_int_rad_w) <= np.asarray(drivers.q_int_w))
+
+
+def test_drivers_isel_and_at(drivers):
+    sub = drivers.isel(10, 20)
+    assert sub.n_steps == 10 and sub.start_s == drivers.start_s + 10 * 180.0
+    one = drivers.at(3)
+    assert one.q_solar_w.shape == (8,) and one.start_s == drivers.start_s
+
+
+def test_drivers_to_blocks(drivers):
+    b = plant.drivers_to_blocks(drivers)
+    assert b.channels == plant.BLOCK_CHANNELS and b.step_s == 900.0
+    assert b.start_s == drivers.start_s + 4 * 180.0 and b.n_steps == drivers.n_steps // 5
+    ghi = np.asarray(drivers.ghi).reshape(-1, 5)
+    assert_allclose(b["ghi"], ghi.mean(axis=1))
+    assert_allclose(b["t_out"], np.asarray(drivers.t_out)[4::5])
+    assert_allclose(b["p_other"], np.asarray(drivers.p_other_kw).reshape(-1, 5).mean(axis=1))
+
+
+def test_simulate_trajectory_and_consistency_with_advance_and_step(params, drivers):
+    k = drivers.n_steps // 5
+    u = np.tile(RB20, (k, 1))
+    s0 = plant.initial_state(params)
+    state, traj = plant.simulate_chunked(params, s0, u, drivers)
+    assert isinstance(traj, signals.Trajectory)
+    assert traj.channels == plant.PLANT_CHANNELS and traj.units == plant.PLANT_UNITS
+    assert traj.values.shape == (k, len(plant.PLANT_CHANNELS))
+    assert traj.start_s == drivers.start_s + 4 * 180.0 and traj.step_s == 900.0
+    traj.validate()
+    assert_allclose(traj.array(signals.CONTROLS), u)
+    # Chunked == one scan.
+    state1, traj1 = jax.jit(plant.simulate)(params, s0, u, drivers)
+    assert_allclose(traj1.values, traj.values, rtol=1e-12, atol=1e-12)
+    # advance == first block; five steps == advance.
+    s_adv, v = jax.jit(plant.advance)(params, s0, RB20, drivers.isel(0, 5))
+    assert_allclose(v, traj.values[0], rtol=1e-12, atol=1e-12)
+    step = jax.jit(plant.step)
+    s = s0
+    for i in range(5):
+        s, out = step(params, s, RB20, drivers.at(i))
+    assert_allclose(s.t_air, s_adv.t_air, rtol=1e-12)
+    assert_allclose(s.t_tank, s_adv.t_tank, rtol=1e-12)
+    assert_allclose(out.t_air, v[traj.index("t_zone_1"):traj.index("t_zone_8") + 1], rtol=1e-12)
+    assert float(out.p_el_kw) == pytest.approx(float(out.p_th_kw + out.p_other_kw))
+
+
+def test_validation_messages(params, drivers):
+    s0 = plant.initial_state(params)
+    with pytest.raises(ValueError, match=r"u_c: expected shape \[K, 9\]"):
+        plant.simulate(params, s0, np.zeros((4, 8)), drivers)
+    with pytest.raises(ValueError, match="drivers cover"):
+        plant.simulate(params, s0, np.tile(RB20, (drivers.n_steps, 1)), drivers)
+    with pytest.raises(ValueError, match="finite"):
+        plant.advance(params, s0, np.full(9, np.nan), drivers.isel(0, 5))
+    with pytest.raises(ValueError, match="expected 5 steps"):
+        plant.advance(params, s0, RB20, drivers.isel(0, 4))
+    with pytest.raises(ValueError, match="wind"):
+        plant.make_drivers(params, const_weather(days=1, wind=None))
+    bad = const_weather(days=1)
+    bad = dataclasses.replace(bad, t_out=bad.t_out.at[3].set(jnp.nan))
+    with pytest.raises(ValueError, match="t_out"):
+        plant.make_drivers(params, bad)
+
+
+def test_energyplus_params_differ_only_in_pv():
+    a, b = plant.default_params(), plant.energyplus_params()
+    assert b.pv.surface_tilt_deg == 32.0 and a.pv.surface_tilt_deg == 40.0
+    la, lb = jax.tree_util.tree_leaves(a.replace(pv=None)), jax.tree_util.tree_leaves(b.replace(pv=None))
+    for x, y in zip(la, lb):
+        assert_allclose(x, y)

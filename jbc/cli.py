@@ -42,6 +42,64 @@ def _cmd_weather(args) -> int:
     return 0
 
 
+def _cmd_simulate(args) -> int:
+    import json
+
+    import numpy as np
+
+    from jbc import calendar
+    from jbc.control.rule_based import RULE_BASED
+    from jbc.control.runner import run_closed_loop
+    from jbc.eval.figures import plot_closed_loop
+    from jbc.eval.kpi import control_kpis, format_kpi_table, kpis_as_dict
+    from jbc.sims import plant
+    from jbc.sims.weather import read_epw, synthetic_weather
+
+    names = list(RULE_BASED) if args.controller == "all" else [args.controller]
+    if args.weather == "synthetic":
+        weather, label = synthetic_weather("barcelona", seed=args.seed, years=1), f"synthetic Barcelona seed {args.seed}"
+    else:
+        weather, label = read_epw(args.weather), Path(args.weather).name
+    if args.days <= 0:
+        raise ValueError(f"--days: expected a positive number of days, got {args.days}")
+    year = calendar.year_of(weather.start_s, weather.location.utc_offset_h)
+    start = calendar.parse_local_time(args.start, year=year, utc_offset_h=weather.location.utc_offset_h,
+                                      field="--start")
+    n_blocks = int(round(args.days * 86400 / plant.CONTROL_STEP_S))
+    warm = int(round(args.warmup_days * 86400 / plant.CONTROL_STEP_S))
+    t0 = start - (warm + 1) * plant.CONTROL_STEP_S
+    t1 = start + n_blocks * plant.CONTROL_STEP_S
+    fine = weather.resample(plant.PLANT_STEP_S)
+    if t0 < fine.start_s - fine.step_s or t1 > fine.times_s()[-1]:
+        raise ValueError(f"--start/--days/--warmup-days: the run needs weather from "
+                         f"{calendar.to_datetime64(t0, weather.location.utc_offset_h)} to "
+                         f"{calendar.to_datetime64(t1, weather.location.utc_offset_h)}; {label} covers "
+                         f"{fine.datetimes()[0]} to {fine.datetimes()[-1]}")
+    params = plant.default_params()
+    drivers = plant.make_drivers(params, fine.between(t0, t1))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows, extra = {}, {}
+    for name in names:
+        controller = RULE_BASED[name]
+        res = run_closed_loop(controller, params, drivers, n_blocks=n_blocks, warmup_blocks=warm,
+                              checkpoint=out / f"{name}.checkpoint.h5", progress=not args.quiet)
+        kpis = control_kpis(res.trajectory)
+        rows[controller.name] = kpis
+        extra[controller.name] = {"projected": res.n_projected}
+        res.trajectory.to_hdf5(out / f"{name}.h5", attrs={"controller": controller.name, "weather": label,
+                                                          "kpis": json.dumps(kpis_as_dict(kpis))})
+        plot_closed_loop(res.trajectory, out / f"{name}.png", title=f"{controller.name} - {label}")
+        (out / f"{name}.checkpoint.h5").unlink(missing_ok=True)
+    first = calendar.to_datetime64(start, weather.location.utc_offset_h)
+    table = format_kpi_table(rows, extra=extra, title=f"Closed loop on the JAX plant: {label}, {args.days:g} days "
+                                                     f"from {first} (local standard time)")
+    print(table)
+    (out / "kpis.md").write_text(table + "\n")
+    print(f"\nresults: {out}/ (trajectories *.h5, figures *.png, kpis.md)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jbc", description="JAX building control: plant, models, MPC.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -57,6 +115,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="PV system: the paper's 10.8 kWp at 40 deg, or the EnergyPlus model's own")
     p.add_argument("--plot", type=Path, metavar="FILE.png", help="write a figure")
     p.set_defaults(run=_cmd_weather)
+
+    from jbc.control.rule_based import RULE_BASED
+
+    p = sub.add_parser("simulate", help="run controllers on the JAX plant and print the KPI table",
+                       description="Closed-loop runs with perfect forecasts; writes each trajectory (HDF5), a "
+                                   "figure per controller and the KPI table to --out.")
+    p.add_argument("--controller", choices=("all", *RULE_BASED), default="all",
+                   help="rule-based controller (default: all four)")
+    p.add_argument("--start", default="02-01", help="first day, MM-DD or YYYY-MM-DD (default 02-01)")
+    p.add_argument("--days", type=float, default=59.0, help="days to record (default 59: February and March)")
+    p.add_argument("--warmup-days", type=float, default=7.0, help="closed-loop days before the start (default 7)")
+    p.add_argument("--weather", default="synthetic", help="'synthetic' (default) or an EPW file")
+    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic weather (default 0)")
+    p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default ./out)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(run=_cmd_simulate)
     return parser
 
 

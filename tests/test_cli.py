@@ -35,3 +35,23 @@ def test_help_lists_commands(capsys):
     with pytest.raises(SystemExit):
         cli.main(["--help"])
     assert "weather" in capsys.readouterr().out
+
+
+def test_simulate_writes_trajectory_figure_and_table(tmp_path, capsys):
+    from jbc.signals import Trajectory
+
+    out = tmp_path / "run"
+    assert cli.main(["simulate", "--controller", "rb20", "--days", "0.5", "--warmup-days", "0.25",
+                     "--out", str(out), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "| RB 20" in text and "P_th (kW)" in text
+    tr = Trajectory.from_hdf5(out / "rb20.h5")
+    assert tr.n_steps == 48 and str(tr.datetimes()[0]) == "2017-02-01T00:15:00"
+    assert (out / "rb20.png").stat().st_size > 10_000 and (out / "kpis.md").exists()
+    assert not (out / "rb20.checkpoint.h5").exists()
+
+
+def test_simulate_refuses_a_period_outside_the_weather(tmp_path, capsys):
+    assert cli.main(["simulate", "--controller", "rb20", "--start", "12-31", "--days", "3",
+                     "--out", str(tmp_path), "--quiet"]) == 2
+    assert "the run needs weather from" in capsys.readouterr().err

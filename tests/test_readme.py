@@ -1,4 +1,4 @@
-"""The README's example runs as written."""
+"""The README's examples run as written, in order."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ def test_readme_example(monkeypatch):
     if not (ENERGYM / "ESP_Barcelona.081810_IWEC.epw").exists():
         pytest.skip("the README example reads ../shared/energym; absent here")
     text = (REPO / "README.md").read_text()
-    code = re.search(r"## Example\n\n```python\n(.*?)```", text, re.S).group(1)
+    code = "\n".join(re.findall(r"```python\n(.*?)```", text, re.S))
     monkeypatch.chdir(REPO)
     if os.environ.get("JBC_SHARED"):
         code = code.replace("../shared", os.environ["JBC_SHARED"])

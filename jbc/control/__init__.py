@@ -1,0 +1,1 @@
+"""Control: the controller protocol, rule-based controllers, the closed-loop runner."""

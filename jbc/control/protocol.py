@@ -1,0 +1,104 @@
+"""What a controller sees and returns.
+
+A controller is an object with
+
+- ``name`` (str), ``horizon`` (int: forecast blocks it wants, 0 for none)
+  and ``jittable`` (bool: ``act`` is pure JAX, so the runner can put the
+  whole closed loop in one ``lax.scan``);
+- ``init() -> state``: its initial state, a pytree of arrays (``()`` if none);
+- ``act(state, observation, forecast) -> (u_c, state, info)``: the 9
+  setpoints ``u_c`` (order `jbc.signals.CONTROLS`) for the next 15-minute
+  block, its new state, and ``info``: a `StepInfo`.
+
+Controllers that call external solvers set ``jittable = False``; the runner
+then drives them from a Python loop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import jax
+import jax.numpy as jnp
+
+
+class Status(enum.IntEnum):
+    """Outcome of one controller step (recorded per step by the runner)."""
+
+    OK = 0  #: the controller's own action
+    FALLBACK = 1  #: its solver failed or did not converge; a safe action was used
+    ERROR = 2  #: it raised; the runner applied the fallback action
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class StepInfo:
+    """Per-step information a controller reports.
+
+    Attributes:
+      status: a `Status` value (int array scalar).
+      solve_time_s: wall time of the step as the controller measured it
+        (0 where it cannot, e.g. inside ``jit``).
+      iterations: solver iterations (0 for rule-based control).
+      objective: the controller's objective value, or 0.
+    """
+
+    status: jax.Array = field(default_factory=lambda: jnp.asarray(Status.OK, jnp.int32))
+    solve_time_s: jax.Array = field(default_factory=lambda: jnp.asarray(0.0))
+    iterations: jax.Array = field(default_factory=lambda: jnp.asarray(0, jnp.int32))
+    objective: jax.Array = field(default_factory=lambda: jnp.asarray(0.0))
+
+
+INFO_CHANNELS = tuple(f.name for f in dataclasses.fields(StepInfo))
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Observation:
+    """The plant's last 15-minute block: ``values [n]`` named by ``channels``.
+
+    Attributes:
+      values: the block's values (end-of-block temperatures, block-mean powers).
+      channels: their names (static), the plant's channel order.
+      t_s: UTC POSIX time of the block end (float64 where x64 is on).
+    """
+
+    values: jax.Array
+    channels: tuple[str, ...] = field(metadata=dict(static=True))
+    t_s: jax.Array = field(default_factory=lambda: jnp.asarray(0.0))
+
+    def __getitem__(self, name: str) -> jax.Array:
+        return self.values[..., self.channels.index(name)]
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Forecast:
+    """Perfect forecasts over the next ``H`` blocks: ``values [H, m]``.
+
+    Row 0 is the block the controller is deciding. Channels are the plant's
+    exogenous block channels (``ghi``, ``t_out``, ``rh``, ``p_pv``, ``p_other``).
+    """
+
+    values: jax.Array
+    channels: tuple[str, ...] = field(metadata=dict(static=True))
+
+    def __getitem__(self, name: str) -> jax.Array:
+        return self.values[..., self.channels.index(name)]
+
+    @property
+    def horizon(self) -> int:
+        return int(self.values.shape[-2])
+
+
+class Controller(Protocol):
+    name: str
+    horizon: int
+    jittable: bool
+
+    def init(self) -> Any: ...
+
+    def act(self, state: Any, observation: Observation, forecast: Forecast) -> tuple[jax.Array, Any, StepInfo]: ...

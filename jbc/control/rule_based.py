@@ -1,0 +1,90 @@
+"""Rule-based controllers RB 19, 19.5, 20 and 21 (paper appendix A.1).
+
+Fixed zone setpoints, tank setpoints of 40 degC, and a heat-pump supply
+setpoint from a heating curve of the last observed outdoor temperature.
+The default curve is the one the EnergyPlus traces in ``energym/`` used,
+``clip(55 - 0.75 * t_out, 40, 55)``, so both plants can be compared under
+one controller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+
+from jbc import signals
+from jbc.control.protocol import Forecast, Observation, StepInfo
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class HeatingCurve:
+    """``sp_hp = clip(offset_c + slope * t_out, low_c, high_c)`` (degC)."""
+
+    offset_c: jax.typing.ArrayLike = 55.0
+    slope: jax.typing.ArrayLike = -0.75
+    low_c: jax.typing.ArrayLike = 40.0
+    high_c: jax.typing.ArrayLike = 55.0
+
+    def __call__(self, t_out):
+        return jnp.clip(self.offset_c + self.slope * t_out, self.low_c, self.high_c)
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class RuleBased:
+    """A rule-based controller; pure JAX, so the closed loop can be jitted.
+
+    As in the paper, nothing keeps ``sp_tank <= sp_hp - 5`` when the curve
+    reaches its low end (40 degC supply with 40 degC tanks, above 20 degC
+    outdoors); the runner projects such actions and counts them.
+
+    Attributes:
+      zone_setpoint_c: the four apartment thermostat setpoints, degC.
+      tank_setpoint_c: the four tank bottom setpoints, degC.
+      curve: heat-pump supply heating curve.
+
+    ``name`` ("RB 20") is derived from the setpoints, not stored as a static
+    field, so the four controllers share one compiled closed loop.
+    """
+
+    zone_setpoint_c: jax.typing.ArrayLike = 20.0
+    tank_setpoint_c: jax.typing.ArrayLike = 40.0
+    curve: HeatingCurve = field(default_factory=HeatingCurve)
+
+    horizon = 0
+    jittable = True
+
+    @property
+    def name(self) -> str:
+        zones = jnp.atleast_1d(jnp.asarray(self.zone_setpoint_c))
+        return "RB " + "/".join(f"{float(z):g}" for z in zones)
+
+    def init(self):
+        return ()
+
+    def act(self, state, observation: Observation, forecast: Forecast):
+        sp_hp = self.curve(observation["t_out"])
+        zones = jnp.broadcast_to(jnp.asarray(self.zone_setpoint_c, sp_hp.dtype), (4,))
+        tanks = jnp.broadcast_to(jnp.asarray(self.tank_setpoint_c, sp_hp.dtype), (4,))
+        u_c = jnp.concatenate([zones, tanks, sp_hp[None]])
+        return u_c, state, StepInfo()
+
+    def validate(self) -> "RuleBased":
+        for name, lo, hi, v in (("zone_setpoint_c", 19, 25, self.zone_setpoint_c),
+                                ("tank_setpoint_c", 35, 50, self.tank_setpoint_c)):
+            a = jnp.asarray(v)
+            if bool(jnp.any((a < lo) | (a > hi))):
+                raise ValueError(f"RuleBased.{name}: expected [{lo}, {hi}] degC, got {v}")
+        return self
+
+
+def rule_based(setpoint_c: float) -> RuleBased:
+    """RB with the given zone setpoint (19, 19.5, 20, 21 in the paper)."""
+    return RuleBased(zone_setpoint_c=float(setpoint_c)).validate()
+
+
+#: The paper's four rule-based controllers, by CLI name.
+RULE_BASED = {f"rb{str(sp).replace('.', '_').removesuffix('_0')}": rule_based(sp) for sp in (19.0, 19.5, 20.0, 21.0)}

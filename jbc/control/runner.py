@@ -1,0 +1,268 @@
+"""The closed loop: a controller driving the JAX plant over a period.
+
+Block ``b`` is the ``b``-th 15-minute control step of the drivers. Block 0
+runs `SAFE_ACTION` to produce the first observation; blocks
+``1..warmup_blocks`` run the controller unrecorded (the plant settles);
+the next ``n_blocks`` are the result. Before block ``b`` the controller
+sees the plant's values at the end of block ``b - 1`` and perfect
+forecasts of blocks ``b .. b + H - 1`` (weather, PV, non-thermal loads;
+past the end of the drivers the last block repeats).
+
+Two paths, one result: a jittable controller runs inside ``lax.scan`` in
+chunks; any other controller runs from a Python loop with one jitted plant
+block per step. Every ``checkpoint_every`` blocks the state is written to
+an HDF5 checkpoint (atomically); a run started again with the same
+arguments resumes from it and ends with identical results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from jbc import signals
+from jbc.control.admissible import SAFE_ACTION, AdmissibleSet
+from jbc.control.protocol import INFO_CHANNELS, Forecast, Observation, Status, StepInfo
+from jbc.signals import Trajectory
+from jbc.sims import plant as jplant
+
+CHECKPOINT_FORMAT = "jbc.closed_loop_checkpoint"
+CHECKPOINT_VERSION = 1
+RUN_CHANNELS = INFO_CHANNELS + ("projected",)
+RUN_UNITS = {"status": "-", "solve_time_s": "s", "iterations": "-", "objective": "-", "projected": "-"}
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """What a closed-loop run returns.
+
+    Attributes:
+      trajectory: the recorded blocks: the plant's channels, then
+        `RUN_CHANNELS` (controller status, solve time, iterations, objective,
+        and 1 where the runner projected the action onto the admissible set).
+      n_projected: recorded blocks whose action was projected.
+      n_fallback: recorded blocks where the controller fell back or raised.
+      plant_state, controller_state: at the end.
+      wall_s: wall time of the (last) call, seconds.
+    """
+
+    trajectory: Trajectory
+    n_projected: int
+    n_fallback: int
+    plant_state: Any
+    controller_state: Any
+    wall_s: float
+
+
+def _slice_blocks(drivers, b, n):
+    """Drivers of blocks ``b .. b + n - 1`` (traceable ``b``)."""
+    steps = jplant.SUBSTEPS
+
+    def cut(x):
+        return jax.lax.dynamic_slice_in_dim(x, b * steps, n * steps, axis=0)
+
+    return jax.tree_util.tree_map(cut, drivers)
+
+
+def _block_step(controller, admissible, params, drivers, table, fchannels, carry, b):
+    """One block of the loop; shared by both paths (the scan body)."""
+    pstate, cstate, obs_values, t_obs = carry
+    horizon = controller.horizon
+    forecast = Forecast(jax.lax.dynamic_slice_in_dim(table, b, horizon, axis=0), fchannels)
+    obs = Observation(obs_values, jplant.PLANT_CHANNELS, t_obs)
+    u, cstate, info = controller.act(cstate, obs, forecast)
+    u_applied, moved = admissible.project(jnp.asarray(u, obs_values.dtype))
+    pstate, values = jplant.advance(params, pstate, u_applied, _slice_blocks(drivers, b, 1))
+    row = jnp.stack([jnp.asarray(getattr(info, k), values.dtype) for k in INFO_CHANNELS]
+                    + [moved.astype(values.dtype)])
+    return (pstate, cstate, values, t_obs + jplant.CONTROL_STEP_S), (values, row)
+
+
+@jax.jit
+def _bootstrap(params, pstate, drivers, u):
+    return jplant.advance(params, pstate, u, _slice_blocks(drivers, 0, 1))
+
+
+@functools.partial(jax.jit, static_argnames=("admissible", "n", "controller_type"))
+def _run_chunk(controller, params, drivers, table, carry, b0, *, admissible, n, controller_type):
+    """``lax.scan`` over blocks ``b0 .. b0 + n - 1`` (compiled once per chunk length).
+
+    ``controller_type`` is in the cache key because jaxlib 0.10 may treat
+    tree structures of two dataclass types with equal leaves as equal.
+    """
+    del controller_type
+
+    def step(c, b):
+        return _block_step(controller, admissible, params, drivers, table, _FCHANNELS, c, b)
+
+    return jax.lax.scan(step, carry, b0 + jnp.arange(n))
+
+
+_FCHANNELS = ("ghi", "t_out", "rh", "p_pv", "p_other")
+
+
+def _forecast_table(drivers, total_blocks: int, horizon: int) -> jax.Array:
+    blocks = jplant.drivers_to_blocks(drivers)
+    table = blocks.array(_FCHANNELS)[:total_blocks]
+    if table.shape[0] < total_blocks:
+        raise ValueError(f"run_closed_loop: drivers cover {table.shape[0]} blocks, the run needs {total_blocks}")
+    pad = jnp.repeat(table[-1:], max(horizon, 1), axis=0)
+    return jnp.concatenate([table, pad], axis=0)
+
+
+def _fingerprint(*trees, extra: str) -> str:
+    h = hashlib.sha256(extra.encode())
+    for tree in trees:
+        leaves, treedef = jax.tree_util.tree_flatten(tree)
+        h.update(str(treedef).encode())
+        for leaf in leaves:
+            a = np.asarray(leaf)
+            h.update(str(a.dtype).encode() + str(a.shape).encode())
+            h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def _save_checkpoint(path: Path, fingerprint: str, next_block: int, carry, rows_values, rows_info,
+                     complete: bool) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with h5py.File(tmp, "w") as f:
+        f.attrs.update(format=CHECKPOINT_FORMAT, format_version=CHECKPOINT_VERSION, fingerprint=fingerprint,
+                       next_block=next_block, complete=complete)
+        f.create_dataset("values", data=np.asarray(rows_values))
+        f.create_dataset("info", data=np.asarray(rows_info))
+        g = f.create_group("carry")
+        for i, leaf in enumerate(jax.tree_util.tree_leaves(carry)):
+            g.create_dataset(str(i), data=np.asarray(leaf))
+    tmp.replace(path)
+
+
+def _load_checkpoint(path: Path, fingerprint: str, carry_template):
+    try:
+        f = h5py.File(path, "r")
+    except OSError as err:
+        raise ValueError(f"checkpoint {path}: not a readable HDF5 file ({err})") from None
+    with f:
+        if f.attrs.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"checkpoint {path}: not a jbc closed-loop checkpoint")
+        if f.attrs.get("fingerprint") != fingerprint:
+            raise ValueError(f"checkpoint {path}: written by a different run (controller, plant, drivers or "
+                             "period differ); delete it or choose another path")
+        leaves, treedef = jax.tree_util.tree_flatten(carry_template)
+        loaded = [jnp.asarray(np.asarray(f["carry"][str(i)]), dtype=jnp.asarray(t).dtype)
+                  for i, t in enumerate(leaves)]
+        return (int(f.attrs["next_block"]), jax.tree_util.tree_unflatten(treedef, loaded),
+                np.asarray(f["values"]), np.asarray(f["info"]), bool(f.attrs["complete"]))
+
+
+def run_closed_loop(controller, params, drivers, *, n_blocks: int, warmup_blocks: int = 0,
+                    state0=None, admissible: AdmissibleSet = AdmissibleSet(),
+                    checkpoint: str | Path | None = None, checkpoint_every: int = 96,
+                    progress: bool = False, use_scan: bool | None = None) -> ClosedLoopResult:
+    """Run ``controller`` on the JAX plant.
+
+    Args:
+      controller: see `jbc.control.protocol` (a pytree when ``jittable``).
+      params: `jbc.sims.plant.PlantParams`.
+      drivers: `jbc.sims.plant.Drivers` from the start of block 0, covering
+        ``1 + warmup_blocks + n_blocks`` blocks.
+      n_blocks: recorded 15-minute blocks.
+      warmup_blocks: unrecorded closed-loop blocks before them.
+      state0: initial plant state (default `jbc.sims.plant.initial_state`).
+      admissible: where actions are projected (counted per block).
+      checkpoint: HDF5 path; resumed from when it exists for the same run.
+      checkpoint_every: blocks between checkpoints (and the scan chunk).
+      progress: show a progress bar.
+      use_scan: force the path (default: ``controller.jittable``).
+
+    Returns:
+      `ClosedLoopResult`; its trajectory starts at the end of the first
+      recorded block.
+    """
+    if n_blocks < 1 or warmup_blocks < 0 or checkpoint_every < 1:
+        raise ValueError(f"run_closed_loop: n_blocks must be >= 1, warmup_blocks >= 0 and checkpoint_every >= 1; "
+                         f"got {n_blocks}, {warmup_blocks}, {checkpoint_every}")
+    use_scan = bool(getattr(controller, "jittable", False)) if use_scan is None else use_scan
+    total = 1 + warmup_blocks + n_blocks
+    horizon = int(controller.horizon)
+    table = _forecast_table(drivers, total, horizon)
+    pstate = jplant.initial_state(params) if state0 is None else state0
+    t_first = drivers.start_s + (jplant.SUBSTEPS - 1) * drivers.step_s  # end of block 0
+    fingerprint = _fingerprint(params, drivers, controller if use_scan else (), pstate,
+                               extra=f"{getattr(controller, 'name', type(controller).__name__)}|{n_blocks}|"
+                                     f"{warmup_blocks}|{checkpoint_every}|{admissible}|{use_scan}")
+    tic = time.perf_counter()
+    pstate, values0 = _bootstrap(params, pstate, drivers, jnp.asarray(SAFE_ACTION, table.dtype))
+    carry = (pstate, controller.init(), values0, jnp.asarray(t_first, jnp.result_type(float)))
+    b, values_rows, info_rows, complete = 1, [], [], False
+    ckpt = Path(checkpoint) if checkpoint is not None else None
+    if ckpt is not None and ckpt.exists():
+        b, carry, v, i, complete = _load_checkpoint(ckpt, fingerprint, carry)
+        values_rows, info_rows = list(v), list(i)
+    bar = tqdm(total=total - 1, initial=b - 1, disable=not progress, unit="block", desc=getattr(controller, "name", "run"))
+    step_py = None if use_scan else jax.jit(
+        lambda params, pstate, u, d: jplant.advance(params, pstate, u, d))
+    while b < total:
+        n = min(checkpoint_every, total - b)
+        if use_scan:
+            t0 = time.perf_counter()
+            carry, (vals, infos) = _run_chunk(controller, params, drivers, table, carry, b,
+                                              admissible=admissible, n=n, controller_type=type(controller))
+            infos = np.array(infos)
+            # inside the scan nothing can time a step: record the chunk's wall time per block
+            infos[:, INFO_CHANNELS.index("solve_time_s")] = (time.perf_counter() - t0) / n
+            values_rows.extend(np.asarray(vals))
+            info_rows.extend(infos)
+        else:
+            for k in range(b, b + n):
+                carry, (vals, infos) = _python_block(controller, admissible, params, drivers, table, carry, k,
+                                                     step_py)
+                values_rows.append(np.asarray(vals))
+                info_rows.append(np.asarray(infos))
+        b += n
+        bar.update(n)
+        if ckpt is not None:
+            _save_checkpoint(ckpt, fingerprint, b, carry, values_rows, info_rows, complete=b >= total)
+    bar.close()
+    wall = time.perf_counter() - tic
+    rec = slice(warmup_blocks, warmup_blocks + n_blocks)
+    values = np.asarray(values_rows)[rec]
+    info = np.asarray(info_rows)[rec]
+    units = dict(zip(jplant.PLANT_CHANNELS, jplant.PLANT_UNITS)) | RUN_UNITS
+    names = tuple(jplant.PLANT_CHANNELS) + RUN_CHANNELS
+    traj = Trajectory(jnp.asarray(np.concatenate([values, info], axis=1)), names, tuple(units[n] for n in names),
+                      t_first + (1 + warmup_blocks) * jplant.CONTROL_STEP_S, jplant.CONTROL_STEP_S,
+                      drivers.utc_offset_h)
+    status = info[:, INFO_CHANNELS.index("status")]
+    return ClosedLoopResult(traj, int(info[:, -1].sum()), int((status != Status.OK).sum()), carry[0], carry[1], wall)
+
+
+def _python_block(controller, admissible, params, drivers, table, carry, b, step_py):
+    """One block with the controller called from Python; a raising controller never stops the run."""
+    pstate, cstate, obs_values, t_obs = carry
+    horizon = int(controller.horizon)
+    forecast = Forecast(table[b:b + horizon], _FCHANNELS)
+    obs = Observation(obs_values, jplant.PLANT_CHANNELS, t_obs)
+    tic = time.perf_counter()
+    try:
+        u, cstate_new, info = controller.act(cstate, obs, forecast)
+        u = jnp.asarray(u, obs_values.dtype)
+    except Exception:  # noqa: BLE001 - recorded as Status.ERROR; the loop must go on
+        u, cstate_new = jnp.asarray(SAFE_ACTION, obs_values.dtype), cstate
+        info = StepInfo(status=jnp.asarray(Status.ERROR, jnp.int32))
+    if float(info.solve_time_s) == 0.0:
+        info = dataclasses.replace(info, solve_time_s=jnp.asarray(time.perf_counter() - tic))
+    u_applied, moved = admissible.project(u)
+    pstate, values = step_py(params, pstate, u_applied, _slice_blocks(drivers, b, 1))
+    row = np.array([float(getattr(info, k)) for k in INFO_CHANNELS] + [float(moved)])
+    return (pstate, cstate_new, values, t_obs + jplant.CONTROL_STEP_S), (values, row)

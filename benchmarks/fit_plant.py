@@ -1,9 +1,10 @@
 """Fit the plant's uncertain parameters to the EnergyPlus trace by gradient descent.
 
-    python benchmarks/fit_plant.py [--iters 60] [--lr 0.05]
+    python benchmarks/fit_plant.py [--iters 50] [--lr 0.03] [--width 0.2]
 
-Drives the JAX plant (`jbc.sims.plant.energyplus_params`, switching relaxed
-to a 0.05 K logistic so that averages are differentiable) with the trace's
+Drives the JAX plant (the IDF values with the EnergyPlus PV, thermostats
+relaxed to their mean duty cycle, a 0.2 K logistic, so that averages are
+differentiable: `PlantParams.switch_width_k`) with the trace's
 controls and weather (`traces/rb20_febmar_iwec.npz`, IWEC, Feb-Mar 2017),
 and fits log-multipliers of the IDF values with ``optax.adam``:
 
@@ -16,7 +17,8 @@ Loss (each term scaled by a tolerance): hourly-mean zone temperatures
 (0.5 kW), daily thermal electricity (0.2 kW), daily source temperature
 against the one implied by the trace's COP (0.3 K). It then re-runs with
 exact switching and prints the fidelity table and the multipliers to put in
-``jbc/sims/plant/params.py`` (``FITTED``, ``FITTED_GROUND``).
+``jbc/sims/plant/params.py`` (``FITTED``). The shipped values came from
+``--iters 50 --lr 0.03 --width 0.2`` (about 3 minutes on 2 cores).
 
 Needs ``../shared/energym`` and optax.
 """
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import time
 from pathlib import Path
 
@@ -38,7 +41,7 @@ from jbc.sims import plant
 from jbc.sims.plant import fidelity, heatpump, params as P
 from jbc.sims.weather import read_epw
 
-ENERGYM = Path(__file__).resolve().parents[2] / "shared" / "energym"
+ENERGYM = Path(os.environ.get("JBC_SHARED", Path(__file__).resolve().parents[2] / "shared")) / "energym"
 NAMES = ("infiltration", "window_u", "f_shade", "fan_coil_ua", "mass_capacity", "air_mass_coupling",
          "ground_c", "ground_h")
 
@@ -68,9 +71,9 @@ def daily(x, per_day=96):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--iters", type=int, default=60)
-    ap.add_argument("--lr", type=float, default=0.05)
-    ap.add_argument("--width", type=float, default=0.05, help="switch relaxation width, K")
+    ap.add_argument("--iters", type=int, default=50)
+    ap.add_argument("--lr", type=float, default=0.03)
+    ap.add_argument("--width", type=float, default=0.2, help="thermostat relaxation width, K")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
 

@@ -113,20 +113,30 @@ def test_simulate_trajectory_and_consistency_with_advance_and_step(params, drive
     assert traj.start_s == drivers.start_s + 4 * 180.0 and traj.step_s == 900.0
     traj.validate()
     assert_allclose(traj.array(signals.CONTROLS), u)
-    # Chunked == one scan.
-    state1, traj1 = jax.jit(plant.simulate)(params, s0, u, drivers)
-    assert_allclose(traj1.values, traj.values, rtol=1e-12, atol=1e-12)
-    # advance == first block; five steps == advance.
-    s_adv, v = jax.jit(plant.advance)(params, s0, RB20, drivers.isel(0, 5))
-    assert_allclose(v, traj.values[0], rtol=1e-12, atol=1e-12)
+    # advance, block after block == the chunked scan; five steps == one advance.
+    advance = jax.jit(plant.advance)
+    s = s0
+    for k in range(6):
+        # start_s is static: keep it fixed so that one compiled program serves every block
+        block = dataclasses.replace(drivers.isel(5 * k, 5 * k + 5), start_s=drivers.start_s)
+        s, v = advance(params, s, u[k], block)
+        assert_allclose(v, traj.values[k], rtol=1e-12, atol=1e-12)
+    s_adv, v0 = advance(params, s0, RB20, drivers.isel(0, 5))
     step = jax.jit(plant.step)
     s = s0
     for i in range(5):
         s, out = step(params, s, RB20, drivers.at(i))
-    assert_allclose(s.t_air, s_adv.t_air, rtol=1e-12)
-    assert_allclose(s.t_tank, s_adv.t_tank, rtol=1e-12)
-    assert_allclose(out.t_air, v[traj.index("t_zone_1"):traj.index("t_zone_8") + 1], rtol=1e-12)
+    for a, b in zip(jax.tree_util.tree_leaves(s), jax.tree_util.tree_leaves(s_adv)):
+        assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert_allclose(out.t_air, v0[traj.index("t_zone_1"):traj.index("t_zone_8") + 1], rtol=1e-12)
     assert float(out.p_el_kw) == pytest.approx(float(out.p_th_kw + out.p_other_kw))
+    # Chunks report progress; the final state continues the run exactly.
+    calls = []
+    s_half, _ = plant.simulate_chunked(params, s0, u[:192], drivers, callback=lambda i, n: calls.append((i, n)))
+    assert calls == [(96, 192), (192, 192)]
+    s_end, rest = plant.simulate_chunked(params, s_half, u[192:], drivers.isel(5 * 192, 5 * 288))
+    assert_allclose(rest.values, traj.values[192:], rtol=0, atol=0)
+    assert_allclose(s_end.t_tank, state.t_tank, rtol=0, atol=0)
 
 
 def test_validation_messages(params, drivers):
@@ -145,6 +155,12 @@ def test_validation_messages(params, drivers):
     bad = dataclasses.replace(bad, t_out=bad.t_out.at[3].set(jnp.nan))
     with pytest.raises(ValueError, match="t_out"):
         plant.make_drivers(params, bad)
+    e = dataclasses.replace(params.envelope, h_inf_w_per_k=params.envelope.h_inf_w_per_k[:4])
+    with pytest.raises(ValueError, match=r"envelope.h_inf_w_per_k: expected shape \[8\]"):
+        plant.make_drivers(params.replace(envelope=e), const_weather(days=1))
+    fc = dataclasses.replace(params.fan_coils, ua_w_per_k=-params.fan_coils.ua_w_per_k)
+    with pytest.raises(ValueError, match="ua_w_per_k: expected values >= 0"):
+        plant.initial_state(params.replace(fan_coils=fc))
 
 
 def test_energyplus_params_differ_only_in_pv():

@@ -56,7 +56,7 @@ def run_year(params, weather, rng, state):
 
 
 def test_energy_balance_closes_over_a_month(params, weather_year):
-    drivers = plant.make_drivers(params, weather_year.between("01-01", "01-31"))
+    drivers = plant.make_drivers(params, weather_year.between("01-01", "01-31"))  # 30 days
     k = drivers.n_steps // 5
     u = random_admissible_controls(np.random.default_rng(0), k)
     s0 = plant.initial_state(params)
@@ -69,10 +69,13 @@ def test_energy_balance_closes_over_a_month(params, weather_year):
 
 
 def test_physical_over_months_under_random_admissible_controls(params, weather_year):
-    _, traj = plant.simulate_chunked(params, plant.initial_state(params),
-                                     random_admissible_controls(np.random.default_rng(1), 96 * 120),
-                                     plant.make_drivers(params, weather_year.between("05-01", "08-29")))
-    check_physical(traj, _)
+    # Four months through the summer (free-floating zones, night ventilation), in 30-day pieces
+    # (the shape of the energy test's drivers: nothing new to compile).
+    rng, state = np.random.default_rng(1), plant.initial_state(params)
+    for a, b in (("04-30", "05-30"), ("05-30", "06-29"), ("06-29", "07-29"), ("07-29", "08-28")):
+        drivers = plant.make_drivers(params, weather_year.between(a, b))
+        state, traj = plant.simulate_chunked(params, state, random_admissible_controls(rng, 96 * 30), drivers)
+        check_physical(traj, state)
 
 
 @pytest.mark.slow

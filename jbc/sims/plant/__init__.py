@@ -1,16 +1,15 @@
 """The JAX re-creation of the paper's EnergyPlus building (Energym "Apartments").
 
 Eight zones on four floors, fan coils on a heat-pump loop, four stratified
-hot-water tanks, schedules and PV; see `core` for the step and
-`params` for every default and its source.
+hot-water tanks, schedules and PV. Modules: `params` (every default and its
+source), `loads` (IDF schedules), `drivers` (exogenous inputs per step),
+`envelope`, `fancoils`, `heatpump`, `tanks`, `switching` (the physics),
+`core` (state, step, advance, simulate), `outputs` (channels),
+`fidelity` (running like an EnergyPlus trace).
 """
 
 from jbc.sims.plant.core import (
-    DIAGNOSTICS,
-    PLANT_CHANNELS,
-    PLANT_UNITS,
     PlantState,
-    StepOut,
     advance,
     initial_state,
     prepare,
@@ -28,6 +27,7 @@ from jbc.sims.plant.drivers import (
     drivers_to_blocks,
     make_drivers,
 )
+from jbc.sims.plant.outputs import DIAGNOSTICS, PLANT_CHANNELS, PLANT_UNITS, StepOut
 from jbc.sims.plant.params import (
     EnvelopeParams,
     FanCoilParams,

@@ -23,7 +23,6 @@ a host loop, passing the returned state on (the result is identical).
 from __future__ import annotations
 
 import dataclasses
-
 from dataclasses import dataclass
 
 import jax
@@ -33,6 +32,7 @@ import numpy as np
 from jbc import signals
 from jbc.sims.plant import envelope, fancoils, heatpump, switching, tanks
 from jbc.sims.plant.drivers import CONTROL_STEP_S, PLANT_STEP_S, SUBSTEPS, Drivers, to_blocks
+from jbc.sims.plant.outputs import PLANT_CHANNELS, PLANT_UNITS, StepOut, block_values
 from jbc.sims.plant.params import CP_WATER, PlantParams
 
 DT = PLANT_STEP_S
@@ -64,84 +64,6 @@ class PlantState:
     t_ground: jax.Array
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class StepOut:
-    """What one step reports (W; degC; fractions in [0, 1]); totals are properties.
-
-    Per-zone fields are ``[8]``, per-tank ``[4]`` (with a leading time axis
-    when stacked by a scan). Attributes: ``t_air``, ``t_mass``, ``fc_on``,
-    ``q_fc_w`` (fan-coil heat), ``p_fan_w``, ``q_inf_w`` (summer extra
-    infiltration), ``hp_frac`` (compressor share of the step), ``hp_enabled``
-    (EMS enable = loop pump), ``q_hp_w``, ``p_hp_w``, ``cop`` (full-load COP
-    now), ``t_supply`` (mean over the step), ``t_return``, ``t_loop`` (end),
-    ``t_tank [4, 4]``, ``q_coil_w``, ``q_heater_w``, ``p_heater_w``,
-    ``q_dhw_w``, ``q_loss_w``, ``p_dhw_pump_w``, ``p_loop_pump_w``,
-    ``q_pump_heat_w``, ``p_borehole_w``, ``q_ground_w`` (from the far field),
-    ``t_source``, ``q_envelope_w`` (from outdoors through the envelope), and
-    the drivers' ``p_other_kw``, ``p_pv_kw``, ``q_solar_w``, ``q_int_w``.
-    """
-
-    t_air: jax.Array
-    t_mass: jax.Array
-    fc_on: jax.Array
-    q_fc_w: jax.Array
-    p_fan_w: jax.Array
-    q_inf_w: jax.Array
-    hp_frac: jax.Array
-    hp_enabled: jax.Array
-    q_hp_w: jax.Array
-    p_hp_w: jax.Array
-    cop: jax.Array
-    t_supply: jax.Array
-    t_return: jax.Array
-    t_loop: jax.Array
-    t_tank: jax.Array
-    q_coil_w: jax.Array
-    q_heater_w: jax.Array
-    p_heater_w: jax.Array
-    q_dhw_w: jax.Array
-    q_loss_w: jax.Array
-    p_dhw_pump_w: jax.Array
-    p_loop_pump_w: jax.Array
-    q_pump_heat_w: jax.Array
-    p_borehole_w: jax.Array
-    q_ground_w: jax.Array
-    t_source: jax.Array
-    q_envelope_w: jax.Array
-    p_other_kw: jax.Array
-    p_pv_kw: jax.Array
-    q_solar_w: jax.Array
-    q_int_w: jax.Array
-
-    @property
-    def p_pumps_w(self):
-        return self.p_loop_pump_w + self.p_borehole_w + jnp.sum(self.p_dhw_pump_w, axis=-1)
-
-    @property
-    def p_th_kw(self):
-        """Thermal systems' electricity: compressor, pumps, fans, tank elements, kW."""
-        return (self.p_hp_w + self.p_pumps_w + jnp.sum(self.p_fan_w, axis=-1)
-                + jnp.sum(self.p_heater_w, axis=-1)) * 1e-3
-
-    @property
-    def p_el_kw(self):
-        return self.p_th_kw + self.p_other_kw
-
-    def boundary_flows_w(self) -> jax.Array:
-        """Heat flows into the plant (zones, loop, tanks, borehole) across its boundary ``[..., 11]``, W.
-
-        Envelope (conduction, infiltration, glazing), summer extra
-        infiltration, solar, internal gains, fan heat, pump heat, compressor
-        electricity, far-field ground, tank elements, minus tank losses and
-        hot water delivered. Their sum equals the change of `stored_heat_j`.
-        """
-        s = lambda x: jnp.sum(x, axis=-1)  # noqa: E731
-        return jnp.stack([self.q_envelope_w, s(self.q_inf_w), s(self.q_solar_w), s(self.q_int_w),
-                          s(self.p_fan_w), self.q_pump_heat_w, self.p_hp_w, self.q_ground_w,
-                          s(self.q_heater_w), -s(self.q_loss_w), -s(self.q_dhw_w)], axis=-1)
-
-
 def initial_state(params: PlantParams, *, t_zone_c=20.0, t_loop_c=45.0,
                   t_tank_c=(59.0, 52.0, 45.0, 40.0)) -> PlantState:
     """A physically reasonable start: zones at ``t_zone_c``, loop warm, tanks stratified.
@@ -149,6 +71,7 @@ def initial_state(params: PlantParams, *, t_zone_c=20.0, t_loop_c=45.0,
     Flags start off, the borehole at its undisturbed temperature. Warm up
     (a few simulated days) before using results.
     """
+    params.validate()
     dtype = jnp.result_type(params.loop.c_j_per_k)
     z = jnp.broadcast_to(jnp.asarray(t_zone_c, dtype), (8,))
     tank = jnp.broadcast_to(jnp.asarray(t_tank_c, dtype), (tanks.N_TANKS, tanks.N_NODES))
@@ -169,20 +92,24 @@ def _step(params: PlantParams, op: envelope.EnvelopeOperator, state: PlantState,
     sp_zone = fancoils.zone_setpoints(u_c[0:4])
     sp_tank, sp_hp = u_c[4:8], u_c[8]
 
-    # 1. Low-level controllers (state at the start of the step).
+    # 1. Low-level controllers (state at the start of the step). Tank switches stay exact even when
+    # relaxed: a 3-minute step moves a node by up to 5 K, so any logistic narrow enough to mean
+    # anything makes the tangent dynamics unstable.
     fc = fancoils.thermostat(fcp, state.fc_on, state.t_air, sp_zone, w)
-    # Tank switches stay exact even when relaxed: a 3-minute step moves a node by up to 5 K, so
-    # any logistic narrow enough to mean anything makes the tangent dynamics unstable.
     call, coil_req, heater = tanks.flags(tp, state.t_tank, sp_tank, state.tank_call, state.coil_on,
                                          state.heater_on)
-    enabled = switching.any_on(jnp.concatenate([fc, call]), w)
-    coil = coil_req * enabled
-
-    # 2. Heat pump on the loop.
+    # 2. Heat pump on the loop. One reduction gives the coil loads (fan coils; tank coils as if
+    # the pump ran) and the number of calls; the EMS enables pump and heat pump on any call.
     q_cap, p_full = heatpump.full_load(hp, state.t_loop, state.t_ground)
     g_fc, k_fc = fancoils.heat_coefficients(fcp, fc, state.t_air, state.t_loop)
-    g_c, k_c = tanks.coil_coefficients(tp, state.t_tank, coil, DT)
-    G, K = jnp.sum(jnp.stack([jnp.concatenate([g_fc, g_c]), jnp.concatenate([k_fc, k_c])]), axis=1)
+    g_c, k_c = tanks.coil_coefficients(tp, state.t_tank, coil_req, DT)
+    z8, z4 = jnp.zeros_like(g_fc), jnp.zeros_like(g_c)
+    sums = jnp.sum(jnp.stack([jnp.concatenate([g_fc, z4]), jnp.concatenate([z8, g_c]), jnp.concatenate([k_fc, z4]),
+                              jnp.concatenate([z8, k_c]), jnp.concatenate([fc, call])]), axis=1)
+    enabled = (sums[4] > 0.5).astype(sums.dtype) if w == 0.0 else switching.any_on(jnp.concatenate([fc, call]), w)
+    coil = coil_req * enabled
+    G = sums[0] + enabled * sums[1]
+    K = sums[2] + enabled * sums[3]
     f, t_loop, t_s, p_pump, q_pump = heatpump.dispatch(lp, state.t_loop, enabled, q_cap, G, K, sp_hp, DT)
     q_fc = g_fc * t_s - k_fc
     q_hp, p_hp = f * q_cap, f * p_full
@@ -231,58 +158,12 @@ def step(params: PlantParams, state: PlantState, u_c, d: Drivers) -> tuple[Plant
     return _step(params, prepare(params), state, u_c, d)
 
 
-# ---------------------------------------------------------------------------
-# Channels of the 15-minute output
-# ---------------------------------------------------------------------------
-_TANK_NODES = (("bottom", tanks.COIL_OUT), ("sensor", tanks.SENSOR), ("top", tanks.TOP))
-DIAGNOSTICS: tuple[str, ...] = (
-    ("hp_on_frac", "hp_enabled_frac", "hp_cop", "q_hp", "p_hp", "t_supply", "t_return", "t_loop")
-    + tuple(f"t_tank_{i}_{n}" for i in range(1, 5) for n, _ in _TANK_NODES)
-    + tuple(f"q_fc_{j}" for j in range(1, 9))
-    + ("q_tanks", "q_dhw", "p_heaters", "p_pumps", "p_fans", "t_source")
-    + tuple(f"t_zone_mean_{j}" for j in range(1, 9))
-    + ("heat_in", "heat_through"))
-#: Channels of `advance` values and `simulate` trajectories, in order.
-PLANT_CHANNELS: tuple[str, ...] = (signals.CONTROLS + signals.DISTURBANCES + signals.OUTPUTS
-                                   + ("p_th", "p_other", "p_pv", "p_el") + DIAGNOSTICS)
-
-
-def _unit(name: str) -> str:
-    if name in signals.CHANNELS:
-        return signals.CHANNELS[name].unit
-    if name.startswith("t_"):
-        return "degC"
-    if name.startswith(("q_", "p_", "heat_")):
-        return "kW"
-    return "1"  # on-fractions, COP
-
-
-PLANT_UNITS: tuple[str, ...] = tuple(_unit(c) for c in PLANT_CHANNELS)
-
-
-def _block_values(u_c, d: Drivers, o: StepOut) -> jax.Array:
-    """Aggregate 5 stacked `StepOut` rows into the `PLANT_CHANNELS` vector."""
-    mean = lambda x: jnp.mean(x, axis=0)  # noqa: E731
-    tank_nodes = jnp.stack([o.t_tank[-1][:, n] for _, n in _TANK_NODES], axis=1).reshape(-1)
-    flows = mean(o.boundary_flows_w())
-    parts = [u_c, jnp.stack([mean(d.ghi), d.t_out[-1], d.rh[-1]]), o.t_air[-1],
-             jnp.stack([mean(o.p_th_kw), mean(o.p_other_kw), mean(o.p_pv_kw), mean(o.p_el_kw),
-                        mean(o.hp_frac), mean(o.hp_enabled), mean(o.cop), mean(o.q_hp_w) * 1e-3,
-                        mean(o.p_hp_w) * 1e-3, o.t_supply[-1], o.t_return[-1], o.t_loop[-1]]),
-             tank_nodes, mean(o.q_fc_w) * 1e-3,
-             jnp.stack([jnp.sum(mean(o.q_coil_w)) * 1e-3, jnp.sum(mean(o.q_dhw_w)) * 1e-3,
-                        jnp.sum(mean(o.p_heater_w)) * 1e-3, mean(o.p_pumps_w) * 1e-3,
-                        jnp.sum(mean(o.p_fan_w)) * 1e-3, o.t_source[-1]]),
-             mean(o.t_air), jnp.stack([jnp.sum(flows), jnp.sum(jnp.abs(flows))]) * 1e-3]
-    return jnp.concatenate([jnp.atleast_1d(p) for p in parts])
-
-
 def _block(params, op, state, u_c, d_block: Drivers):
     def body(s, d):
         return _step(params, op, s, u_c, d)
 
     state, outs = jax.lax.scan(body, state, d_block, unroll=SUBSTEPS)
-    return state, _block_values(u_c, d_block, outs)
+    return state, block_values(u_c, d_block, outs)
 
 
 def _is_concrete(*trees) -> bool:
@@ -363,10 +244,11 @@ def simulate_chunked(params: PlantParams, state0: PlantState, u_c, drivers: Driv
                      chunk_blocks: int = 96, callback=None) -> tuple[PlantState, signals.Trajectory]:
     """`simulate` in chunks of ``chunk_blocks`` blocks from a host loop (same result).
 
-    One compiled program serves every chunk of the same size (a run of
-    whole days compiles once), and ``callback(done_blocks, total_blocks)``
-    after each chunk can drive a progress bar. Host-side: not jittable
-    itself.
+    One compiled program serves every chunk of the same size, in this run
+    and in any other (chunks get one common static start time and
+    ``params.pv``, which the step never reads, is dropped), and
+    ``callback(done_blocks, total_blocks)`` after each chunk can drive a
+    progress bar. Host-side: not jittable itself.
     """
     u = np.asarray(u_c)
     _check_controls(u, blocks=True, what="simulate_chunked")
@@ -377,13 +259,14 @@ def simulate_chunked(params: PlantParams, state0: PlantState, u_c, drivers: Driv
         raise ValueError(f"simulate_chunked: drivers cover {drivers.n_steps} steps, {SUBSTEPS * k} needed "
                          f"for {k} blocks")
     state, parts = state0, []
+    params = params.replace(pv=None)  # drivers hold the PV power: one program for every PV system
     for k0 in range(0, k, chunk_blocks):
         k1 = min(k, k0 + chunk_blocks)
         chunk = drivers.isel(SUBSTEPS * k0, SUBSTEPS * k1)
-        # start_s is static metadata (the step never reads it): give every chunk the
-        # same value so one compiled program serves them all, then restamp the result.
-        state, traj = _simulate_jit(params, state, u[k0:k1], dataclasses.replace(chunk, start_s=drivers.start_s))
-        parts.append(dataclasses.replace(traj, start_s=traj.start_s + (chunk.start_s - drivers.start_s)))
+        # start_s is static metadata (the step never reads it): give every chunk of every run
+        # the same value, so one compiled program serves them all, then restamp the result.
+        state, traj = _simulate_jit(params, state, u[k0:k1], dataclasses.replace(chunk, start_s=0.0))
+        parts.append(dataclasses.replace(traj, start_s=traj.start_s + chunk.start_s))
         if callback is not None:
             callback(k1, k)
     return state, signals.concatenate(parts)

@@ -52,7 +52,9 @@ class Drivers:
       t_mains_c: cold-water temperature ``[N]``, degC.
       inf_extra: infiltration above the winter rate, as a multiple of it ``[N]``
         (1 at summer nights, else 0).
-      start_s: UTC POSIX end of the first interval (static).
+      start_s: UTC POSIX end of the first interval (static, so it keys jit caches: a
+        jitted consumer of slices with different starts recompiles; the step never reads
+        it, so give slices one common value, as `simulate_chunked` does).
       step_s: 180 (static).
       utc_offset_h: local standard time minus UTC (static).
     """
@@ -119,9 +121,12 @@ def make_drivers(params: PlantParams, weather) -> Drivers:
       `Drivers` with ``N`` rows, the resampled weather's time axis.
 
     Raises:
-      ValueError: malformed weather (shape, NaN, range), an incompatible
-        step, or no wind series.
+      ValueError: malformed parameters or weather (shape, NaN, range), an
+        incompatible step, or no wind series.
     """
+    if not isinstance(params, PlantParams):
+        raise ValueError(f"make_drivers: params: expected a PlantParams, got {type(params).__name__}")
+    params.validate()
     w = _checked_weather(weather)
     dtype = jnp.result_type(w.ghi)
     utc = float(w.location.utc_offset_h)

@@ -10,6 +10,18 @@ beside the fitted one). Zones are indexed as ``jbc.signals.OUTPUTS`` (zone
 
 Every numeric field is a pytree leaf (so ``vmap`` over stacked parameter
 sets works); structural options are static fields.
+
+Fitted values (`FITTED`, multipliers applied by `default_params` to the IDF
+values documented on each field): infiltration x 0.931 (0.0777 m3/s per
+zone), window U x 0.929 (3.16 W/m2K), shading factor x 1.205 (0.42),
+fan-coil UA x 0.846 (110 W/K; the IDF rating gives 116 by epsilon-NTU),
+mass capacity x 2.00 (600 kJ/K per m2 of floor: the slabs, partitions and
+party walls in full), air-mass coupling x 0.506 (9.1 W/K per m2 of floor,
+~2 W/m2K of convection on ~4.5 m2 of surface per m2 of floor), borehole
+capacity x 0.845 and conductance x 1.49 (2.0 GJ/K, 4.2 kW/K). With them the
+plant matches the EnergyPlus RB 20 trace (Feb-Mar, IWEC): zone MAE
+0.19-0.21 K, mean thermal electricity -0.4 %, mean grid exchange -4.6 %,
+supply temperature MAE 1.25 K.
 """
 
 from __future__ import annotations
@@ -192,8 +204,9 @@ class GroundParams:
     Attributes:
       t_undisturbed_c: [IDF Kusuda-Achenbach mean 13.375 degC; the annual
         swing of 3.2 K vanishes at the 76 m borehole depth].
-      c_j_per_k, h_w_per_k: [FIT to the source temperatures implied by the
-        trace's COP (10.3-12.9 degC in Feb-Mar)].
+      c_j_per_k, h_w_per_k: 2.4 GJ/K and 2.8 kW/K estimated from the source
+        temperatures implied by the trace's COP (10.3-12.9 degC in Feb-Mar,
+        falling ~2 K over three weeks of ~7 kW extraction), then [FIT].
     """
 
     t_undisturbed_c: jax.Array
@@ -271,6 +284,38 @@ class PlantParams:
 
     def replace(self, **changes) -> "PlantParams":
         return dataclasses.replace(self, **changes)
+
+    def validate(self) -> "PlantParams":
+        """Check shapes, finiteness and signs of every numeric leaf; returns ``self``.
+
+        Host-side: traced leaves (under ``jit``/``grad``) are skipped. Raises
+        ``ValueError`` naming the field and what was expected.
+        """
+        for part in ("envelope", "gains", "fan_coils", "loop", "heat_pump", "ground", "tanks"):
+            obj = getattr(self, part)
+            for f in dataclasses.fields(obj):
+                v = getattr(obj, f.name)
+                if isinstance(v, jax.core.Tracer):
+                    continue
+                a = np.asarray(v, dtype=np.float64)
+                want = _SHAPES.get(f.name, ())
+                if a.shape != want:
+                    raise ValueError(f"PlantParams.{part}.{f.name}: expected shape {list(want)}, got {list(a.shape)}")
+                if not np.all(np.isfinite(a)):
+                    raise ValueError(f"PlantParams.{part}.{f.name}: expected finite values, got {a}")
+                if f.name not in _SIGNED and np.any(a < 0):
+                    raise ValueError(f"PlantParams.{part}.{f.name}: expected values >= 0, got {a}")
+        if not (isinstance(self.switch_width_k, (int, float)) and self.switch_width_k >= 0):
+            raise ValueError(f"PlantParams.switch_width_k: expected a float >= 0, got {self.switch_width_k!r}")
+        return self
+
+
+_SHAPES = {**{n: (8,) for n in ("c_air_j_per_k", "c_mass_j_per_k", "h_inf_w_per_k", "h_win_w_per_k",
+                               "h_opaque_w_per_k", "h_air_mass_w_per_k", "window_area_m2", "window_azimuth_deg",
+                               "floor_area_m2", "daylit", "ua_w_per_k", "fan_w")},
+           "h_day_night_w_per_k": (4,), "h_floor_w_per_k": (6,), "opaque_aperture_m2": (8, 3),
+           "cap_coef": (3,), "pow_coef": (3,), "ua_node_w_per_k": (4,), "peak_draw_m3_s": (4,)}
+_SIGNED = {"cap_coef", "pow_coef", "t_undisturbed_c", "t_ambient_c"}
 
 
 def _envelope() -> EnvelopeParams:

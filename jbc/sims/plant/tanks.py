@@ -110,13 +110,13 @@ def step(p: TankParams, t, t_supply, coil_on, heater_on, draw_m3_s, t_mains, dt:
     # 4. Top element, stopping at its setpoint within the step.
     q_heater = heater_on * jnp.clip(mcp * (p.heater_sp_c - n[TOP]) / dt, 0.0, p.heater_w)
     n[TOP] = n[TOP] + q_heater * (dt / mcp)
-    # 5. Mix inverted neighbours (equal masses: the pair takes its mean), bottom pair first.
-    for _ in range(2):
-        for i in (N_NODES - 2, 1, 0):
-            up, lo = n[i], n[i + 1]
-            mean = 0.5 * (up + lo)
-            inv = lo > up
-            n[i], n[i + 1] = jnp.where(inv, mean, up), jnp.where(inv, mean, lo)
+    # 5. Mix inverted neighbours (equal masses: the pair takes its mean), one pass from the
+    # bottom up (inversions are rare and small: the coil heats the lower half below the top).
+    for i in range(N_NODES - 2, -1, -1):
+        up, lo = n[i], n[i + 1]
+        mean = 0.5 * (up + lo)
+        inv = lo > up
+        n[i], n[i + 1] = jnp.where(inv, mean, up), jnp.where(inv, mean, lo)
     t = jnp.stack(n, axis=1)
     q_loss = sum(q_loss)
     out = dict(q_coil=q_coil, q_heater=q_heater, p_heater=q_heater / p.heater_eff, q_dhw=q_dhw,

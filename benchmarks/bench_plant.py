@@ -181,14 +181,14 @@ def main() -> None:
     args = ap.parse_args()
     jax.config.update("jax_enable_x64", True)
 
+    from jbc.control.rule_based import RULE_BASED, open_loop_controls
     from jbc.sims import plant
-    from jbc.sims.plant import fidelity
     from jbc.sims.plant.params import scale
     from jbc.sims.weather.synthetic import synthetic_weather
 
     params = plant.default_params()
     drivers = plant.make_drivers(params, synthetic_weather("barcelona", seed=0))
-    u = fidelity.rule_based_controls(drivers, 20.0)
+    u = np.asarray(open_loop_controls(RULE_BASED["rb20"], drivers.t_out, plant.SUBSTEPS))
     k = u.shape[0]
     steps = k * plant.SUBSTEPS
     state0 = plant.initial_state(params)

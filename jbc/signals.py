@@ -84,10 +84,11 @@ def channel(name: str) -> Channel:
         raise ValueError(f"unknown channel {name!r}{hint} (known: {', '.join(CHANNELS)})") from None
 
 
-def check_controls(u_c, *, name: str = "u_c") -> None:
-    """Check controls ``[..., 9]`` (order `CONTROLS`) against ranges and the tank rule.
+def check_controls(u_c, *, name: str = "u_c", tank_rule: bool = True) -> None:
+    """Check controls ``[..., 9]`` (order `CONTROLS`) against ranges and (unless not ``tank_rule``) the tank rule.
 
-    Raises ``ValueError`` naming the channel, the first offending index and
+    Plants accept any setpoints within the ranges; the tank rule belongs to
+    what controllers and excitations may send. Raises ``ValueError`` naming the channel, the first offending index and
     the expected range. Host-side (not for jitted code).
     """
     u = np.asarray(u_c, dtype=np.float64)
@@ -101,7 +102,7 @@ def check_controls(u_c, *, name: str = "u_c") -> None:
             i = int(np.argmax(bad))
             raise ValueError(f"{name}: {ch} at index {i} is {flat[i, j]}; expected [{c.low}, {c.high}] {c.unit}")
     hp = flat[:, CONTROLS.index("sp_hp")]
-    for k in range(1, 5):
+    for k in range(1, 5 if tank_rule else 1):
         tank = flat[:, CONTROLS.index(f"sp_tank_{k}")]
         bad = tank > hp - TANK_HP_MARGIN_K + 1e-9
         if bad.any():

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -12,7 +10,7 @@ from jbc import signals
 from jbc.control import runner as runner_mod
 from jbc.control.admissible import SAFE_ACTION, AdmissibleSet
 from jbc.control.protocol import Status, StepInfo
-from jbc.control.rule_based import RULE_BASED, rule_based
+from jbc.control.rule_based import RULE_BASED, open_loop_controls, rule_based
 from jbc.control.runner import run_closed_loop
 from jbc.sims import plant
 from jbc.sims.weather import synthetic_weather
@@ -77,6 +75,16 @@ def test_rb_controls_follow_the_curve(setup):
     # sp_hp of block k is the curve of t_out at the end of block k-1
     t_prev = np.asarray(tr["t_out"])[:-1]
     assert_allclose(np.asarray(tr["sp_hp"])[1:], np.clip(55 - 0.75 * t_prev, 40, 55), rtol=1e-12)
+
+
+def test_open_loop_controls_equal_the_closed_loop(setup):
+    params, drivers = setup
+    res = run_closed_loop(RULE_BASED["rb21"], params, drivers, n_blocks=N, warmup_blocks=WARM,
+                          admissible=AdmissibleSet(tank_hp_margin_k=None), checkpoint_every=EVERY)
+    u = open_loop_controls(RULE_BASED["rb21"], drivers.t_out, plant.SUBSTEPS)
+    assert u.shape == (drivers.n_steps // plant.SUBSTEPS, 9)
+    rec = slice(1 + WARM, 1 + WARM + N)  # block 0 is the runner's bootstrap
+    assert_allclose(np.asarray(res.trajectory.values[:, :9]), np.asarray(u[rec]), rtol=1e-12)
 
 
 def test_checkpoint_resume_is_identical(setup, tmp_path, monkeypatch):

@@ -34,13 +34,13 @@ class AdmissibleSet:
 
         Each setpoint is clipped to its range; a tank setpoint above
         ``sp_hp - margin`` is lowered to it (``sp_hp >= 40`` keeps that within
-        the tank range). Pure JAX; ``u_c [9] -> ([9], bool [])``.
+        the tank range). Pure JAX; ``u_c [..., 9] -> ([..., 9], bool [...])``.
         """
         u = jnp.clip(u_c, jnp.asarray(_LOW, u_c.dtype), jnp.asarray(_HIGH, u_c.dtype))
         if self.tank_hp_margin_k is not None:
-            cap = u[_HP] - self.tank_hp_margin_k
-            u = u.at[_TANKS].set(jnp.minimum(u[_TANKS], cap))
-        moved = jnp.any(jnp.abs(u - u_c) > 1e-9) | jnp.any(~jnp.isfinite(u_c))
+            cap = u[..., _HP:_HP + 1] - self.tank_hp_margin_k
+            u = u.at[..., _TANKS].set(jnp.minimum(u[..., _TANKS], cap))
+        moved = jnp.any(jnp.abs(u - u_c) > 1e-9, axis=-1) | jnp.any(~jnp.isfinite(u_c), axis=-1)
         u = jnp.where(jnp.isfinite(u), u, jnp.asarray(_fallback(), u.dtype))
         return u, moved
 

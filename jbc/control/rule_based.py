@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 import jax
 import jax.numpy as jnp
 
-from jbc import signals
 from jbc.control.protocol import Forecast, Observation, StepInfo
 
 
@@ -66,11 +65,19 @@ class RuleBased:
         return ()
 
     def act(self, state, observation: Observation, forecast: Forecast):
-        sp_hp = self.curve(observation["t_out"])
-        zones = jnp.broadcast_to(jnp.asarray(self.zone_setpoint_c, sp_hp.dtype), (4,))
-        tanks = jnp.broadcast_to(jnp.asarray(self.tank_setpoint_c, sp_hp.dtype), (4,))
-        u_c = jnp.concatenate([zones, tanks, sp_hp[None]])
-        return u_c, state, StepInfo()
+        return self.controls(observation["t_out"]), state, StepInfo()
+
+    def controls(self, t_out_last):
+        """The controls ``[..., 9]`` for last observed outdoor temperatures ``[...]`` (degC).
+
+        The controller reads nothing else, so a whole open-loop sequence is
+        ``controls(t_out at the end of each previous block)``.
+        """
+        sp_hp = self.curve(jnp.asarray(t_out_last))
+        shape = sp_hp.shape
+        zones = jnp.broadcast_to(jnp.asarray(self.zone_setpoint_c, sp_hp.dtype), shape + (4,))
+        tanks = jnp.broadcast_to(jnp.asarray(self.tank_setpoint_c, sp_hp.dtype), shape + (4,))
+        return jnp.concatenate([zones, tanks, sp_hp[..., None]], axis=-1)
 
     def validate(self) -> "RuleBased":
         for name, lo, hi, v in (("zone_setpoint_c", 19, 25, self.zone_setpoint_c),
@@ -88,3 +95,16 @@ def rule_based(setpoint_c: float) -> RuleBased:
 
 #: The paper's four rule-based controllers, by CLI name.
 RULE_BASED = {f"rb{str(sp).replace('.', '_').removesuffix('_0')}": rule_based(sp) for sp in (19.0, 19.5, 20.0, 21.0)}
+
+
+def open_loop_controls(controller: RuleBased, t_out, substeps: int) -> jax.Array:
+    """The controls ``[K, 9]`` a rule-based controller applies over outdoor temperatures ``t_out [N]``.
+
+    ``t_out`` is sampled every plant step from the start of block 0; block
+    ``k`` sees the value at the end of block ``k - 1`` (the first value for
+    block 0), as in the closed loop. ``K = N // substeps``.
+    """
+    t_out = jnp.asarray(t_out)
+    k = t_out.shape[0] // substeps
+    t_prev = jnp.concatenate([t_out[:1], t_out[substeps - 1:substeps * k - 1:substeps]])[:k]
+    return controller.controls(t_prev)

@@ -19,9 +19,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jbc import signals
+from jbc import calendar, signals
 from jbc.sims.plant.core import initial_state, simulate_chunked
-from jbc.sims.plant.drivers import SUBSTEPS, Drivers, make_drivers
+from jbc.sims.plant.drivers import CONTROL_STEP_S, SUBSTEPS, Drivers, make_drivers
+from jbc.sims.plant.outputs import PLANT_CHANNELS, PLANT_UNITS
 from jbc.sims.plant.params import PlantParams
 
 #: Trace control names, by `jbc.signals.CONTROLS` channel.
@@ -78,6 +79,36 @@ def _repeat(d: Drivers, n: int) -> Drivers:
     return jax.tree_util.tree_map(lambda x: jnp.concatenate([x] * n), d)
 
 
+def run_open_loop(params: PlantParams, u_c, weather, start_s: float, *, warmup_days: int = 7,
+                  simulate_fn=simulate_chunked):
+    """Controls ``u_c [K, 9]`` from ``start_s`` after an EnergyPlus-style warm-up; the 15-minute trajectory.
+
+    The warm-up runs the first day ``warmup_days`` times under ``u_c[0]``, as
+    EnergyPlus does before its run period, so both plants start alike.
+
+    Args:
+      params: `PlantParams` (use `energyplus_params` to compare with EnergyPlus).
+      u_c: ``[K, 9]`` controls, one row per 15-minute block.
+      weather: a `jbc.sims.weather.Weather` covering the period.
+      start_s: UTC POSIX start of the first block.
+      warmup_days: times the first day is run under the first controls.
+      simulate_fn: `simulate_chunked` (default), `simulate` or a jitted `simulate`.
+    """
+    u_c = np.asarray(u_c, dtype=np.float64)
+    k = u_c.shape[0]
+    w = weather.between(start_s, start_s + k * CONTROL_STEP_S)
+    drivers = make_drivers(params, w)
+    if drivers.n_steps < SUBSTEPS * k:
+        raise ValueError(f"run_open_loop: the weather covers {drivers.n_steps} plant steps of the "
+                         f"{SUBSTEPS * k} the controls need")
+    drivers = drivers.isel(0, SUBSTEPS * k)
+    warm = _repeat(drivers.isel(0, min(STEPS_PER_DAY, drivers.n_steps)), warmup_days)
+    n_warm = warm.n_steps // SUBSTEPS
+    state, _ = simulate_fn(params, initial_state(params), np.repeat(u_c[:1], n_warm, axis=0), warm)
+    _, traj = simulate_fn(params, state, u_c, drivers)
+    return traj
+
+
 def run_like_trace(params: PlantParams, trace: Trace, weather, *, warmup_days: int = 7,
                    simulate_fn=simulate_chunked):
     """Simulate the trace's period with its controls after an EnergyPlus-style warm-up.
@@ -87,52 +118,52 @@ def run_like_trace(params: PlantParams, trace: Trace, weather, *, warmup_days: i
       trace: `Trace`.
       weather: the weather file the trace used (`jbc.sims.weather.read_epw`
         with ``year=trace.year``), covering the trace's period.
-      warmup_days: times the first day is run under the first controls.
-      simulate_fn: `simulate_chunked` (default), `simulate` or a jitted `simulate`.
+      warmup_days, simulate_fn: as `run_open_loop`.
 
     Returns:
       The 15-minute `jbc.signals.Trajectory` aligned with the trace's blocks.
     """
-    k = trace.u_c.shape[0]
     start = np.datetime64(trace.first.replace(" ", "T")) - np.timedelta64(15, "m")
-    stop = np.datetime64(trace.last.replace(" ", "T"))
-    w = weather.between(str(start).replace("T", " ")[:16], str(stop).replace("T", " ")[:16])
-    drivers = make_drivers(params, w)
-    if drivers.n_steps < SUBSTEPS * k:
-        raise ValueError(f"run_like_trace: the weather covers {drivers.n_steps} steps of the trace's "
-                         f"{SUBSTEPS * k}")
-    warm = _repeat(drivers.isel(0, STEPS_PER_DAY), warmup_days)
-    state, _ = simulate_fn(params, initial_state(params), np.repeat(trace.u_c[:1], 96 * warmup_days, axis=0), warm)
-    _, traj = simulate_fn(params, state, trace.u_c, drivers)
-    return traj
+    start_s = calendar.from_datetime64(start, weather.location.utc_offset_h)
+    return run_open_loop(params, trace.u_c, weather, float(start_s), warmup_days=warmup_days,
+                         simulate_fn=simulate_fn)
+
+
+#: Trace keys (W or degC) of the channels `plant_errors` compares, with the factor to jbc units.
+TRACE_CHANNELS = {**{f"t_zone_{j}": (f"Z0{j}_T", 1.0) for j in range(1, 9)}, "t_out": ("Ext_T", 1.0),
+                  "p_th": ("P_th", 1e-3), "p_el": ("Fa_Pw_All", 1e-3), "p_pv": ("Fa_Pw_Prod", 1e-3),
+                  "t_supply": ("Bd_T_HP_supply", 1.0)}
+
+
+def trace_trajectory(trace: Trace, *, utc_offset_h: float = 1.0) -> signals.Trajectory:
+    """The trace's `TRACE_CHANNELS` as a 15-minute `Trajectory` in jbc's names and units."""
+    first = calendar.from_datetime64(np.datetime64(trace.first.replace(" ", "T")), utc_offset_h)
+    names = tuple(TRACE_CHANNELS)
+    values = np.stack([np.asarray(trace.channels[k], np.float64) * f for k, f in TRACE_CHANNELS.values()], axis=1)
+    unit = dict(zip(PLANT_CHANNELS, PLANT_UNITS))
+    units = tuple(unit[n] for n in names)
+    return signals.Trajectory(values, names, units, float(first), CONTROL_STEP_S, utc_offset_h)
+
+
+def plant_errors(traj, ref) -> dict:
+    """How ``traj`` departs from ``ref`` (two 15-minute trajectories of the same blocks).
+
+    Returns per-zone MAE and mean difference (K, ``[8]``), mean thermal power
+    and grid exchange ``|p_el - p_pv|`` of both (kW) with their relative
+    errors, and the heat-pump supply temperature MAE (K).
+    """
+    if traj.n_steps != ref.n_steps:
+        raise ValueError(f"plant_errors: {traj.n_steps} blocks against {ref.n_steps}")
+    a = {n: np.asarray(traj[n]) for n in ("p_th", "p_el", "p_pv", "t_supply")}
+    b = {n: np.asarray(ref[n]) for n in ("p_th", "p_el", "p_pv", "t_supply")}
+    dz = np.stack([np.asarray(traj[f"t_zone_{j}"]) - np.asarray(ref[f"t_zone_{j}"]) for j in range(1, 9)], 1)
+    grid, grid_ref = np.mean(np.abs(a["p_el"] - a["p_pv"])), np.mean(np.abs(b["p_el"] - b["p_pv"]))
+    return dict(zone_mae_k=np.mean(np.abs(dz), 0), zone_bias_k=np.mean(dz, 0),
+                p_th_kw=a["p_th"].mean(), p_th_ep_kw=b["p_th"].mean(), p_th_rel=a["p_th"].mean() / b["p_th"].mean() - 1,
+                grid_kw=grid, grid_ep_kw=grid_ref, grid_rel=grid / grid_ref - 1.0,
+                supply_mae_k=np.mean(np.abs(a["t_supply"] - b["t_supply"])))
 
 
 def fidelity_metrics(traj, trace: Trace) -> dict:
-    """Per-zone MAE (K), relative errors of mean thermal power and grid exchange, supply MAE (K)."""
-    c = trace.channels
-    v = {n: np.asarray(traj[n]) for n in traj.channels}
-    zone_mae = np.array([np.mean(np.abs(v[f"t_zone_{j}"] - c[f"Z0{j}_T"])) for j in range(1, 9)])
-    p_th, p_th_ep = v["p_th"].mean(), c["P_th"].mean() * 1e-3
-    grid = np.mean(np.abs(v["p_el"] - v["p_pv"]))
-    grid_ep = np.mean(np.abs(c["Fa_Pw_All"] - c["Fa_Pw_Prod"])) * 1e-3
-    return dict(zone_mae_k=zone_mae, p_th_kw=p_th, p_th_ep_kw=p_th_ep, p_th_rel=p_th / p_th_ep - 1.0,
-                grid_kw=grid, grid_ep_kw=grid_ep, grid_rel=grid / grid_ep - 1.0,
-                supply_mae_k=np.mean(np.abs(v["t_supply"] - c["Bd_T_HP_supply"])))
-
-
-def rule_based_controls(drivers: Drivers, sp_zone: float, *, sp_tank: float = 40.0) -> np.ndarray:
-    """Controls ``[K, 9]`` of the traces' rule-based controller RB ``sp_zone``, open loop.
-
-    Zone setpoints ``sp_zone``, tank setpoints ``sp_tank``, heat-pump supply
-    ``clip(55 - 0.75 t_out, 40, 55)`` from the outdoor temperature at the end
-    of the previous block (the drivers' first value for the first block). It
-    reads no plant state, so it can be computed from the drivers alone.
-    """
-    k = drivers.n_steps // SUBSTEPS
-    t_out = np.asarray(drivers.t_out)
-    t_prev = np.concatenate([t_out[:1], t_out[SUBSTEPS - 1:SUBSTEPS * k - 1:SUBSTEPS]])[:k]
-    u = np.empty((k, len(signals.CONTROLS)))
-    u[:, 0:4] = sp_zone
-    u[:, 4:8] = sp_tank
-    u[:, 8] = np.clip(55.0 - 0.75 * t_prev, 40.0, 55.0)
-    return u
+    """`plant_errors` of ``traj`` against an EnergyPlus trace."""
+    return plant_errors(traj, trace_trajectory(trace, utc_offset_h=traj.utc_offset_h))

@@ -45,8 +45,6 @@ def _cmd_weather(args) -> int:
 def _cmd_simulate(args) -> int:
     import json
 
-    import numpy as np
-
     from jbc import calendar
     from jbc.control.rule_based import RULE_BASED
     from jbc.control.runner import run_closed_loop
@@ -56,6 +54,8 @@ def _cmd_simulate(args) -> int:
     from jbc.sims.weather import read_epw, synthetic_weather
 
     names = list(RULE_BASED) if args.controller == "all" else [args.controller]
+    if args.plant == "energyplus":
+        return _simulate_energyplus(args, names)
     if args.weather == "synthetic":
         weather, label = synthetic_weather("barcelona", seed=args.seed, years=1), f"synthetic Barcelona seed {args.seed}"
     else:
@@ -100,6 +100,81 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _simulate_energyplus(args, names) -> int:
+    import json
+
+    from jbc.control.rule_based import RULE_BASED
+    from jbc.control.runner import run_closed_loop_energyplus
+    from jbc.eval.figures import plot_closed_loop
+    from jbc.eval.kpi import control_kpis, format_kpi_table, kpis_as_dict
+    from jbc.sims.energyplus import EnergyPlusPlant
+    from jbc.sims.weather import synthetic_weather
+
+    if args.idf is None:
+        raise ValueError("--plant energyplus needs --idf PATH (the EnergyPlus model, 9.5 or 25.2 input)")
+    for name, v in (("--days", args.days), ("--warmup-days", args.warmup_days)):
+        if v != int(v) or v < 0 or (name == "--days" and v < 1):
+            raise ValueError(f"{name}: the EnergyPlus plant runs whole days, got {v:g}")
+    if args.weather == "synthetic":
+        weather, label = synthetic_weather("barcelona", seed=args.seed, years=1), f"synthetic Barcelona seed {args.seed}"
+    else:
+        weather, label = Path(args.weather), Path(args.weather).name  # EnergyPlus reads the file itself
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows, extra = {}, {}
+    with EnergyPlusPlant(args.idf, mapping=args.mapping) as ep:
+        for name in names:
+            controller = RULE_BASED[name]
+            res = run_closed_loop_energyplus(controller, ep, weather, start=args.start, days=int(args.days),
+                                             warmup_days=int(args.warmup_days), progress=not args.quiet)
+            kpis = control_kpis(res.trajectory)
+            rows[controller.name] = kpis
+            extra[controller.name] = {"projected": res.n_projected}
+            res.trajectory.to_hdf5(out / f"{name}.h5", attrs={"controller": controller.name, "weather": label,
+                                                              "plant": "energyplus", "model": Path(args.idf).name,
+                                                              "kpis": json.dumps(kpis_as_dict(kpis))})
+            plot_closed_loop(res.trajectory, out / f"{name}.png", title=f"{controller.name} - EnergyPlus - {label}")
+    table = format_kpi_table(rows, extra=extra, title=f"Closed loop on EnergyPlus ({Path(args.idf).name}): {label}, "
+                                                     f"{args.days:g} days from {args.start}")
+    print(table)
+    (out / "kpis.md").write_text(table + "\n")
+    print(f"\nresults: {out}/ (trajectories *.h5, figures *.png, kpis.md)")
+    return 0
+
+
+def _cmd_compare_plants(args) -> int:
+    from jbc.eval.plant_comparison import CONTROL_SETS, compare_plants, format_comparison_table
+
+    sets = tuple(s.strip() for s in args.controls.split(",") if s.strip())
+    bad = [s for s in sets if s not in CONTROL_SETS]
+    if bad or not sets:
+        raise ValueError(f"--controls: expected a comma-separated subset of {','.join(CONTROL_SETS)}, got {args.controls!r}")
+    if args.days != int(args.days) or args.days < 1:
+        raise ValueError(f"--days: the EnergyPlus plant runs whole days, got {args.days:g}")
+    errors, _ = compare_plants(args.idf, args.weather, start=args.start, days=int(args.days), control_sets=sets,
+                               seed=args.seed, out=args.out, mapping=args.mapping, progress=not args.quiet)
+    table = format_comparison_table(errors, title=f"JAX plant against EnergyPlus ({Path(args.idf).name}), "
+                                                  f"{Path(args.weather).name}, {args.days:g} days from {args.start}, "
+                                                  f"identical controls")
+    print(table)
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    (Path(args.out) / "comparison.md").write_text(table + "\n")
+    print(f"\nresults: {args.out}/ (trajectories *_jax.h5 and *_energyplus.h5, figures *.png, comparison.md)")
+    return 0
+
+
+def _cmd_energyplus_upgrade(args) -> int:
+    from jbc.sims.energyplus import upgrade_file
+
+    if not args.src.is_file():
+        raise ValueError(f"IN.idf: no such file {args.src}")
+    interface = upgrade_file(args.src, args.dst)
+    print(f"{args.dst}: EnergyPlus 25.2 input; {len(interface['inputs'])} former FMU inputs are Schedule:Constant "
+          f"objects, {len(interface['outputs'])} former FMU outputs listed in "
+          f"{Path(args.dst).with_suffix('.interface.json').name}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jbc", description="JAX building control: plant, models, MPC.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -129,8 +204,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weather", default="synthetic", help="'synthetic' (default) or an EPW file")
     p.add_argument("--seed", type=int, default=0, help="seed of the synthetic weather (default 0)")
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default ./out)")
+    p.add_argument("--plant", choices=("jax", "energyplus"), default="jax",
+                   help="the JAX plant (default) or the EnergyPlus model (needs jbc[energyplus] and --idf)")
+    p.add_argument("--idf", type=Path, help="EnergyPlus model for --plant energyplus")
+    p.add_argument("--mapping", type=Path, help="control/channel mapping JSON for --idf (default: Energym apartments)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(run=_cmd_simulate)
+
+    p = sub.add_parser("compare-plants", help="the JAX plant against EnergyPlus under identical controls",
+                       description="Drive both plants open loop with the same controls (rule-based and random "
+                                   "piecewise-constant) and print the JAX plant's errors; writes both trajectories "
+                                   "(HDF5) and a figure per control set to --out. Needs jbc[energyplus].")
+    p.add_argument("--idf", type=Path, required=True, help="the EnergyPlus model (9.5 or 25.2 input)")
+    p.add_argument("--weather", type=Path, required=True, help="EPW file (both plants read it)")
+    p.add_argument("--mapping", type=Path, help="control/channel mapping JSON (default: Energym apartments)")
+    p.add_argument("--start", default="02-01", help="first day, MM-DD (default 02-01)")
+    p.add_argument("--days", type=float, default=14.0, help="whole days (default 14)")
+    p.add_argument("--controls", default="rb19,rb19_5,rb20,rb21,random",
+                   help="comma-separated control sets (default: all five)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random excitation (default 0)")
+    p.add_argument("--out", type=Path, default=Path("out/compare"), help="output folder (default ./out/compare)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(run=_cmd_compare_plants)
+
+    p = sub.add_parser("energyplus", help="EnergyPlus model tools", description="EnergyPlus model tools.")
+    esub = p.add_subparsers(dest="energyplus_command", required=True)
+    q = esub.add_parser("upgrade", help="upgrade the Energym model from EnergyPlus 9.5 to 25.2 input",
+                        description="Apply the edits the Energym apartments model needs for EnergyPlus 25.2 and "
+                                    "replace its FMU ExternalInterface objects by Schedule:Constant objects; "
+                                    "writes OUT.idf and OUT.interface.json. Refuses classes it has no rule for.")
+    q.add_argument("src", type=Path, metavar="IN.idf")
+    q.add_argument("dst", type=Path, metavar="OUT.idf")
+    q.set_defaults(run=_cmd_energyplus_upgrade)
     return parser
 
 

@@ -31,7 +31,6 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from jbc import signals
 from jbc.control.admissible import SAFE_ACTION, AdmissibleSet
 from jbc.control.protocol import INFO_CHANNELS, Forecast, Observation, Status, StepInfo
 from jbc.signals import Trajectory
@@ -238,31 +237,112 @@ def run_closed_loop(controller, params, drivers, *, n_blocks: int, warmup_blocks
     rec = slice(warmup_blocks, warmup_blocks + n_blocks)
     values = np.asarray(values_rows)[rec]
     info = np.asarray(info_rows)[rec]
-    units = dict(zip(jplant.PLANT_CHANNELS, jplant.PLANT_UNITS)) | RUN_UNITS
-    names = tuple(jplant.PLANT_CHANNELS) + RUN_CHANNELS
-    traj = Trajectory(jnp.asarray(np.concatenate([values, info], axis=1)), names, tuple(units[n] for n in names),
-                      t_first + (1 + warmup_blocks) * jplant.CONTROL_STEP_S, jplant.CONTROL_STEP_S,
-                      drivers.utc_offset_h)
+    traj = _trajectory(values, info, t_first + (1 + warmup_blocks) * jplant.CONTROL_STEP_S, drivers.utc_offset_h)
     status = info[:, INFO_CHANNELS.index("status")]
     return ClosedLoopResult(traj, int(info[:, -1].sum()), int((status != Status.OK).sum()), carry[0], carry[1], wall)
 
 
-def _python_block(controller, admissible, params, drivers, table, carry, b, step_py):
-    """One block with the controller called from Python; a raising controller never stops the run."""
-    pstate, cstate, obs_values, t_obs = carry
-    horizon = int(controller.horizon)
-    forecast = Forecast(table[b:b + horizon], _FCHANNELS)
-    obs = Observation(obs_values, jplant.PLANT_CHANNELS, t_obs)
+def _python_act(controller, admissible, cstate, obs, forecast):
+    """Call a controller from Python; a raising controller falls back to `SAFE_ACTION`, never stops the run.
+
+    Returns the projected action, the new controller state and the info row (`RUN_CHANNELS`).
+    """
+    dtype = jnp.asarray(obs.values).dtype
     tic = time.perf_counter()
     try:
         u, cstate_new, info = controller.act(cstate, obs, forecast)
-        u = jnp.asarray(u, obs_values.dtype)
+        u = jnp.asarray(u, dtype)
     except Exception:  # noqa: BLE001 - recorded as Status.ERROR; the loop must go on
-        u, cstate_new = jnp.asarray(SAFE_ACTION, obs_values.dtype), cstate
+        u, cstate_new = jnp.asarray(SAFE_ACTION, dtype), cstate
         info = StepInfo(status=jnp.asarray(Status.ERROR, jnp.int32))
     if float(info.solve_time_s) == 0.0:
         info = dataclasses.replace(info, solve_time_s=jnp.asarray(time.perf_counter() - tic))
     u_applied, moved = admissible.project(u)
-    pstate, values = step_py(params, pstate, u_applied, _slice_blocks(drivers, b, 1))
     row = np.array([float(getattr(info, k)) for k in INFO_CHANNELS] + [float(moved)])
+    return u_applied, cstate_new, row
+
+
+def _python_block(controller, admissible, params, drivers, table, carry, b, step_py):
+    """One block of the JAX plant with the controller called from Python."""
+    pstate, cstate, obs_values, t_obs = carry
+    forecast = Forecast(table[b:b + int(controller.horizon)], _FCHANNELS)
+    obs = Observation(obs_values, jplant.PLANT_CHANNELS, t_obs)
+    u_applied, cstate_new, row = _python_act(controller, admissible, cstate, obs, forecast)
+    pstate, values = step_py(params, pstate, u_applied, _slice_blocks(drivers, b, 1))
     return (pstate, cstate_new, values, t_obs + jplant.CONTROL_STEP_S), (values, row)
+
+
+def _trajectory(values, info, start_s, utc_offset_h) -> Trajectory:
+    units = dict(zip(jplant.PLANT_CHANNELS, jplant.PLANT_UNITS)) | RUN_UNITS
+    names = tuple(jplant.PLANT_CHANNELS) + RUN_CHANNELS
+    return Trajectory(jnp.asarray(np.concatenate([values, info], axis=1)), names, tuple(units[n] for n in names),
+                      start_s, jplant.CONTROL_STEP_S, utc_offset_h)
+
+
+def run_closed_loop_energyplus(controller, plant, weather, *, start: str, days: int, warmup_days: int = 0,
+                               params=None, admissible: AdmissibleSet = AdmissibleSet(), u_warmup=None,
+                               progress: bool = False) -> ClosedLoopResult:
+    """Run ``controller`` on the EnergyPlus plant (the Python-loop path, one block per call).
+
+    EnergyPlus first warms up on the run's first day under ``u_warmup``;
+    then ``warmup_days`` closed-loop days run unrecorded and ``days`` are
+    recorded. Forecasts (weather, PV, non-thermal loads) come from the same
+    weather through `jbc.sims.plant.make_drivers` with ``params`` (default
+    `jbc.sims.plant.energyplus_params`, the model's own PV), so they follow
+    EnergyPlus' inputs closely but not exactly.
+
+    Args:
+      controller: see `jbc.control.protocol`.
+      plant: a `jbc.sims.energyplus.EnergyPlusPlant`.
+      weather: an EPW path or a `jbc.sims.weather.Weather`.
+      start: first recorded day (``MM-DD`` or ``YYYY-MM-DD``, local midnight).
+      days, warmup_days: whole days.
+      params: `PlantParams` for the forecasts.
+      admissible: where actions are projected (counted per block).
+      u_warmup: controls for EnergyPlus' warm-up (default `SAFE_ACTION`).
+      progress: show a progress bar.
+
+    Returns:
+      `ClosedLoopResult` with ``plant_state=None``; channels as `run_closed_loop`'s
+      (NaN where the EnergyPlus mapping gives no variable).
+    """
+    from jbc import calendar
+    from jbc.sims.weather import Weather, read_epw
+
+    if int(days) != days or days < 1 or int(warmup_days) != warmup_days or warmup_days < 0:
+        raise ValueError(f"run_closed_loop_energyplus: days must be a whole number >= 1 and warmup_days >= 0; "
+                         f"got {days}, {warmup_days}")
+    w = weather if isinstance(weather, Weather) else read_epw(weather)
+    off = float(w.location.utc_offset_h)
+    year = calendar.year_of(float(w.start_s), off)
+    t_start = calendar.parse_local_time(start, year=year, utc_offset_h=off, field="start")
+    t_run = t_start - warmup_days * 86400.0
+    first_day = str(calendar.to_datetime64(t_run, off))[:10]
+    params = jplant.energyplus_params() if params is None else params
+    horizon = int(controller.horizon)
+    total = (int(warmup_days) + int(days)) * 96
+    fine = w.resample(jplant.PLANT_STEP_S)
+    t_end = min(t_run + (total + max(horizon, 1)) * jplant.CONTROL_STEP_S, float(fine.times_s()[-1]))
+    drivers = jplant.make_drivers(params, fine.between(t_run, t_end))
+    table = _forecast_table(drivers, total, horizon)
+    tic = time.perf_counter()
+    obs_values = plant.reset(first_day, int(warmup_days) + int(days), weather, u_warmup=u_warmup, year=year)
+    cstate = controller.init()
+    values_rows, info_rows = [], []
+    bar = tqdm(total=total, disable=not progress, unit="block",
+               desc=f"{getattr(controller, 'name', 'run')} on EnergyPlus")
+    for b in range(total):
+        obs = Observation(jnp.asarray(obs_values), jplant.PLANT_CHANNELS, jnp.asarray(t_run + b * jplant.CONTROL_STEP_S))
+        forecast = Forecast(table[b:b + horizon], _FCHANNELS)
+        u_applied, cstate, row = _python_act(controller, admissible, cstate, obs, forecast)
+        obs_values = plant.step(np.asarray(u_applied))
+        values_rows.append(obs_values)
+        info_rows.append(row)
+        bar.update(1)
+    bar.close()
+    wall = time.perf_counter() - tic
+    rec = slice(int(warmup_days) * 96, total)
+    info = np.asarray(info_rows)[rec]
+    traj = _trajectory(np.asarray(values_rows)[rec], info, t_start + jplant.CONTROL_STEP_S, off)
+    status = info[:, INFO_CHANNELS.index("status")]
+    return ClosedLoopResult(traj, int(info[:, -1].sum()), int((status != Status.OK).sum()), None, cstate, wall)

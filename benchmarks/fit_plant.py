@@ -108,7 +108,8 @@ def run_from_trajectory(path) -> Run:
     v = lambda n: np.asarray(tr[n])  # noqa: E731
     k = tr.n_steps // 4 * 4
     t_zone_h = np.stack([v(f"t_zone_mean_{j}")[:k].reshape(-1, 4).mean(1) for j in range(1, 9)], 1)
-    return Run(Path(path).stem, np.asarray(tr.array(plant.PLANT_CHANNELS[:9])), float(tr.start_s - tr.step_s), tr,
+    name = f"{Path(path).parent.name}/{Path(path).stem.removesuffix('_energyplus')}"
+    return Run(name, np.asarray(tr.array(plant.PLANT_CHANNELS[:9])), float(tr.start_s - tr.step_s), tr,
                t_zone_h, sum(v(f"q_fc_{j}") for j in range(1, 9)), v("p_th"), v("q_hp") * 1e3, v("p_hp") * 1e3,
                v("t_return"), v("hp_enabled_frac") > 0.5)
 
@@ -186,6 +187,8 @@ def main(argv=None):
     base = P._base().replace(pv=plant.energyplus_params().pv, switch_width_k=args.width)
     fit_runs = [load_run(s) for s in args.fit]
     check_runs = [load_run(s) for s in args.check]
+    if len({r.name for r in fit_runs + check_runs}) < len(fit_runs + check_runs):
+        raise ValueError("two runs share a name (folder/stem): rename one")
     data = [run_data(r, base, weather) for r in fit_runs]
 
     def loss(theta, base, data):

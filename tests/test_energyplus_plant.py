@@ -88,7 +88,7 @@ def test_closed_loop_rb20_gives_the_traces_controls(model_95, iwec_epw, trace):
         res = run_closed_loop_energyplus(RULE_BASED["rb20"], ep, iwec_epw, start="02-01", days=1,
                                          admissible=AdmissibleSet(tank_hp_margin_k=None), u_warmup=trace.u_c[0])
     tr = res.trajectory
-    assert tr.n_steps == 96 and tr.channels[: len(PLANT_CHANNELS)] == PLANT_CHANNELS
+    assert tr.n_steps == 96 and tr.channels[:9] == signals.CONTROLS and "hp_cop" not in tr.channels
     assert str(tr.datetimes()[0]) == "2017-02-01T00:15:00"
     np.testing.assert_allclose(np.asarray(tr.values[:, :9]), trace.u_c[:96], atol=1e-12)
     assert res.n_projected == 0 and res.n_fallback == 0
@@ -116,7 +116,7 @@ def test_close_early_releases_everything(model_95, iwec_epw):
     ep.step(RULE_BASED["rb20"].controls(12.0))
     proc, run_dir = ep._proc, ep.run_dir
     ep.close()
-    assert not proc.is_alive() and not run_dir.exists()
+    assert proc.poll() is not None and not run_dir.exists()
     with pytest.raises(RuntimeError, match="no run in progress"):
         ep.step(np.full(9, 45.0))
     ep.close()  # twice is fine
@@ -177,3 +177,26 @@ def test_rb20_february_march_matches_the_trace(model_95, iwec_epw, trace):
     assert kpi["P_th"] == pytest.approx(c["P_th"].mean() * 1e-3, rel=0.01)
     for j in range(1, 9):
         assert abs(float(np.mean(tr[f"t_zone_{j}"])) - c[f"Z0{j}_T"].mean()) < 0.05
+
+
+def test_cli_upgrade_simulate_and_compare(model_95, iwec_epw, tmp_path, capsys):
+    from jbc.cli import main
+    from jbc.signals import Trajectory
+
+    assert main(["energyplus", "upgrade", str(model_95), str(tmp_path / "m25.idf")]) == 0
+    assert Idf.read(tmp_path / "m25.idf").version == "25.2"
+    assert (tmp_path / "m25.interface.json").exists()
+    assert main(["simulate", "--plant", "energyplus", "--idf", str(tmp_path / "m25.idf"), "--weather", str(iwec_epw),
+                 "--controller", "rb20", "--days", "1", "--warmup-days", "0", "--out", str(tmp_path / "sim"),
+                 "--quiet"]) == 0
+    tr = Trajectory.from_hdf5(tmp_path / "sim" / "rb20.h5")
+    assert tr.n_steps == 96 and (tmp_path / "sim" / "rb20.png").exists()
+    assert "Closed loop on EnergyPlus" in capsys.readouterr().out
+    assert main(["compare-plants", "--idf", str(model_95), "--weather", str(iwec_epw), "--days", "1",
+                 "--controls", "random", "--out", str(tmp_path / "cmp"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "| random" in out and (tmp_path / "cmp" / "random.png").exists()
+    assert Trajectory.from_hdf5(tmp_path / "cmp" / "random_energyplus.h5").n_steps == 96
+    assert main(["simulate", "--plant", "energyplus", "--out", str(tmp_path / "x")]) == 2
+    assert "--idf" in capsys.readouterr().err
+    assert main(["compare-plants", "--idf", str(model_95), "--weather", str(iwec_epw), "--controls", "rb7"]) == 2

@@ -272,11 +272,13 @@ def _python_block(controller, admissible, params, drivers, table, carry, b, step
     return (pstate, cstate_new, values, t_obs + jplant.CONTROL_STEP_S), (values, row)
 
 
-def _trajectory(values, info, start_s, utc_offset_h) -> Trajectory:
+def _trajectory(values, info, start_s, utc_offset_h, channels=jplant.PLANT_CHANNELS) -> Trajectory:
+    """Plant ``values`` (columns `PLANT_CHANNELS`, of which ``channels`` are kept) and ``info`` rows."""
     units = dict(zip(jplant.PLANT_CHANNELS, jplant.PLANT_UNITS)) | RUN_UNITS
-    names = tuple(jplant.PLANT_CHANNELS) + RUN_CHANNELS
-    return Trajectory(jnp.asarray(np.concatenate([values, info], axis=1)), names, tuple(units[n] for n in names),
-                      start_s, jplant.CONTROL_STEP_S, utc_offset_h)
+    cols = [jplant.PLANT_CHANNELS.index(c) for c in channels]
+    names = tuple(channels) + RUN_CHANNELS
+    return Trajectory(jnp.asarray(np.concatenate([np.asarray(values)[:, cols], info], axis=1)), names,
+                      tuple(units[n] for n in names), start_s, jplant.CONTROL_STEP_S, utc_offset_h)
 
 
 def run_closed_loop_energyplus(controller, plant, weather, *, start: str, days: int, warmup_days: int = 0,
@@ -303,8 +305,8 @@ def run_closed_loop_energyplus(controller, plant, weather, *, start: str, days: 
       progress: show a progress bar.
 
     Returns:
-      `ClosedLoopResult` with ``plant_state=None``; channels as `run_closed_loop`'s
-      (NaN where the EnergyPlus mapping gives no variable).
+      `ClosedLoopResult` with ``plant_state=None``; its trajectory holds the
+      plant's ``recorded_channels`` (what the mapping gives), then `RUN_CHANNELS`.
     """
     from jbc import calendar
     from jbc.sims.weather import Weather, read_epw
@@ -343,6 +345,7 @@ def run_closed_loop_energyplus(controller, plant, weather, *, start: str, days: 
     wall = time.perf_counter() - tic
     rec = slice(int(warmup_days) * 96, total)
     info = np.asarray(info_rows)[rec]
-    traj = _trajectory(np.asarray(values_rows)[rec], info, t_start + jplant.CONTROL_STEP_S, off)
+    traj = _trajectory(np.asarray(values_rows)[rec], info, t_start + jplant.CONTROL_STEP_S, off,
+                       channels=plant.recorded_channels)
     status = info[:, INFO_CHANNELS.index("status")]
     return ClosedLoopResult(traj, int(info[:, -1].sum()), int((status != Status.OK).sum()), None, cstate, wall)

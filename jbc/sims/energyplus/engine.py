@@ -189,3 +189,29 @@ def serve(conn, idf: str, epw: str, run_dir: str, spec: dict) -> None:
         pass
     finally:
         api.state_manager.delete_state(state)
+
+
+def main(argv: list[str]) -> int:
+    """``python -P engine.py FD``: serve one run over the socket ``FD`` (this file imports no jbc module).
+
+    The first message is ``("start", idf, epw, run_dir, spec)``.
+    """
+    from multiprocessing.connection import Connection
+
+    conn = Connection(int(argv[0]))
+    try:
+        msg = conn.recv()
+    except EOFError:
+        return 1
+    if msg[0] != "start":
+        conn.send(("error", f"expected a start message, got {msg[0]!r}"))
+        return 1
+    serve(conn, *msg[1:])
+    conn.close()
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main(sys.argv[1:]))

@@ -8,8 +8,9 @@
 Each `reset` prepares a copy of the model in a temporary run folder (an
 EnergyPlus 9.5 model is upgraded on the way, `jbc.sims.energyplus.upgrade`;
 the run period, its calendar year and the zone timestep are set by jbc) and
-starts EnergyPlus in a worker process (`jbc.sims.energyplus.engine`), so
-runs in several processes or plants never share state. EnergyPlus warms up
+starts EnergyPlus in a worker process (a fresh interpreter running
+`jbc.sims.energyplus.engine`), so runs in several processes or plants never
+share state. EnergyPlus warms up
 on the first day under ``u_warmup``; `reset` returns the observation at
 the start, `step` applies 9 setpoints for one block and returns the
 observation at its end: values in `jbc.sims.plant.PLANT_CHANNELS` order
@@ -20,9 +21,12 @@ the ``with`` block) stops the worker and removes the run folder.
 
 from __future__ import annotations
 
-import multiprocessing
 import shutil
+import socket
+import subprocess
+import sys
 import tempfile
+from multiprocessing.connection import Connection
 from pathlib import Path
 
 import numpy as np
@@ -112,7 +116,7 @@ class EnergyPlusPlant:
         self.mapping = mapping if isinstance(mapping, Mapping) else load_mapping(mapping)
         self.timeout_s = float(timeout_s)
         self.keep_run_dir = keep_run_dir
-        self._proc = self._conn = self._run_dir = None
+        self._proc = self._conn = self._run_dir = self._log = None
         self.run_dir: Path | None = None
         self.start_s = self.utc_offset_h = None
         self.n_blocks = self.block = 0
@@ -167,14 +171,18 @@ class EnergyPlusPlant:
         spec = dict(actuators=list(self.mapping.controls), u0=[float(x) for x in u0], fixed=dict(self.mapping.fixed),
                     sensors=[s.as_dict() for s in self.mapping.sensors],
                     zone_steps_per_block=self.mapping.zone_steps_per_block)
-        from jbc.sims.energyplus.engine import serve
-
-        ctx = multiprocessing.get_context("spawn")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=serve, args=(child, str(idf_path), str(epw_path), str(self._run_dir / "out"),
-                                                     spec), daemon=True, name="jbc-energyplus")
-        self._proc.start()
-        child.close()
+        # A fresh interpreter (not multiprocessing, which re-imports __main__ and fails from stdin)
+        # talks over a socket pair wrapped as a multiprocessing Connection.
+        mine, theirs = socket.socketpair()
+        self._log = open(self._run_dir / "worker.log", "wb")  # noqa: SIM115 - closed in close()
+        # the engine file runs as a script (-P: its folder stays off sys.path): it needs only pyenergyplus
+        engine = Path(__file__).with_name("engine.py")
+        self._proc = subprocess.Popen([sys.executable, "-P", str(engine), str(theirs.fileno())],
+                                      pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, stdout=self._log,
+                                      stderr=subprocess.STDOUT, cwd=self._run_dir)
+        theirs.close()
+        self._conn = Connection(mine.detach())
+        self._conn.send(("start", str(idf_path), str(epw_path), str(self._run_dir / "out"), spec))
         self.start_s, self.utc_offset_h = t0, off
         self.n_blocks, self.block, self._u = int(days) * 96, 0, u0
         return self._receive("ready")
@@ -198,8 +206,8 @@ class EnergyPlusPlant:
         """Open loop: apply ``u_c [96 * days, 9]`` block by block from ``start``; the 15-minute `Trajectory`.
 
         ``u_warmup`` defaults to ``u_c[0]`` (EnergyPlus' warm-up days run
-        under it). Channels and units as `jbc.sims.plant.simulate`'s
-        (NaN where the mapping gives no variable).
+        under it). Channels: `recorded_channels`, in the units of
+        `jbc.sims.plant.simulate`'s.
         """
         u = np.asarray(u_c, float)
         signals.check_controls(u, name="u_c", tank_rule=False)
@@ -209,8 +217,16 @@ class EnergyPlusPlant:
         rows = [self.step(x) for x in tqdm(u, disable=not progress, unit="block", desc="EnergyPlus")]
         t0 = self.start_s
         self.close()
-        return Trajectory(np.array(rows), PLANT_CHANNELS, PLANT_UNITS, t0 + CONTROL_STEP_S, CONTROL_STEP_S,
-                          self.utc_offset_h)
+        names = self.recorded_channels
+        unit = dict(zip(PLANT_CHANNELS, PLANT_UNITS))
+        cols = [PLANT_CHANNELS.index(c) for c in names]
+        return Trajectory(np.array(rows)[:, cols], names, tuple(unit[c] for c in names), t0 + CONTROL_STEP_S,
+                          CONTROL_STEP_S, self.utc_offset_h)
+
+    @property
+    def recorded_channels(self) -> tuple[str, ...]:
+        """The `channels` the mapping gives (the others are NaN in observations), in `channels` order."""
+        return tuple(c for c in self.channels if c in signals.CONTROLS or c in self.mapping.channels)
 
     @property
     def time_s(self) -> float:
@@ -225,10 +241,14 @@ class EnergyPlusPlant:
             except (BrokenPipeError, OSError):
                 pass
         if self._proc is not None:
-            self._proc.join(timeout=30)
-            if self._proc.is_alive():
+            try:
+                self._proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
                 self._proc.kill()
-                self._proc.join()
+                self._proc.wait()
+        if self._log is not None:
+            self._log.close()
+            self._log = None
         if self._conn is not None:
             self._conn.close()
         if self._run_dir is not None and not self.keep_run_dir:
@@ -252,7 +272,7 @@ class EnergyPlusPlant:
         waited = 0.0
         while not self._conn.poll(1.0):
             waited += 1.0
-            if not self._proc.is_alive():
+            if self._proc.poll() is not None:
                 text = _error_text(self._run_dir)
                 self.close()
                 raise EnergyPlusError(f"EnergyPlus stopped without answering ({self._model_name}):\n{text}")
@@ -280,4 +300,8 @@ class EnergyPlusPlant:
 def _error_text(run_dir: Path | None) -> str:
     from jbc.sims.energyplus.engine import read_error_file
 
-    return read_error_file(run_dir / "out") if run_dir is not None else ""
+    if run_dir is None:
+        return ""
+    log = run_dir / "worker.log"
+    tail = log.read_text(errors="replace").strip().splitlines()[-15:] if log.exists() else []
+    return read_error_file(run_dir / "out") + ("\nworker output:\n" + "\n".join(tail) if tail else "")

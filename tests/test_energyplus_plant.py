@@ -173,10 +173,13 @@ def test_rb20_february_march_matches_the_trace(model_95, iwec_epw, trace):
     tr, c = res.trajectory, trace.channels
     np.testing.assert_allclose(np.asarray(tr.values[:, :9]), trace.u_c, atol=1e-12)
     kpi = control_kpis(tr)
-    assert kpi["P"] == pytest.approx(np.abs(c["Fa_Pw_All"] - c["Fa_Pw_Prod"]).mean() * 1e-3, rel=0.01)
-    assert kpi["P_th"] == pytest.approx(c["P_th"].mean() * 1e-3, rel=0.01)
-    for j in range(1, 9):
-        assert abs(float(np.mean(tr[f"t_zone_{j}"])) - c[f"Z0{j}_T"].mean()) < 0.05
+    p_ep, p_th_ep = np.abs(c["Fa_Pw_All"] - c["Fa_Pw_Prod"]).mean() * 1e-3, c["P_th"].mean() * 1e-3
+    dz = [float(np.mean(tr[f"t_zone_{j}"])) - c[f"Z0{j}_T"].mean() for j in range(1, 9)]
+    print(f"P {float(kpi.grid_exchange_kw):.4f} vs {p_ep:.4f} kW, P_th {float(kpi.thermal_kw):.4f} vs {p_th_ep:.4f} kW, "
+          f"zone mean differences {np.round(dz, 4)} K")
+    assert float(kpi.grid_exchange_kw) == pytest.approx(p_ep, rel=0.01)
+    assert float(kpi.thermal_kw) == pytest.approx(p_th_ep, rel=0.01)
+    assert max(abs(d) for d in dz) < 0.05
 
 
 def test_cli_upgrade_simulate_and_compare(model_95, iwec_epw, tmp_path, capsys):

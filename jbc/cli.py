@@ -175,6 +175,80 @@ def _cmd_energyplus_upgrade(args) -> int:
     return 0
 
 
+def _plant_from_args(args):
+    """``"jax"`` or an `EnergyPlusPlant` (for --plant energyplus), and the weather it runs on."""
+    if args.plant == "jax":
+        return "jax", (None if args.weather == "synthetic" else args.weather)
+    from jbc.sims.energyplus import EnergyPlusPlant
+
+    if args.idf is None or args.weather == "synthetic":
+        raise ValueError("--plant energyplus needs --idf PATH and --weather PATH.epw")
+    return EnergyPlusPlant(args.idf), args.weather
+
+
+def _cmd_identify(args) -> int:
+    import time
+
+    from jbc.models.lss_nl import fit_lss_nl, save_lss_nl
+    from jbc.sims import datasets
+
+    plant, weather = _plant_from_args(args)
+    traj, meta = datasets.lssnl_training_set(args.points, args.seed, weather=weather, plant=plant,
+                                             progress=not args.quiet)
+    tic = time.perf_counter()
+    model, info = fit_lss_nl(traj, order=args.order, block_rows=args.block_rows, gamma=args.gamma, alpha=args.alpha)
+    fit_s = time.perf_counter() - tic
+    stabilized = bool(info.stabilized)
+    metadata = {"model": "LSS-NL", "points": args.points, "seed": args.seed, "order": args.order,
+                "block_rows": args.block_rows, "gamma": args.gamma, "alpha": args.alpha,
+                "plant": "energyplus" if args.plant == "energyplus" else "jax",
+                "spectral_radius_before": float(info.spectral_radius_before), "stabilized": stabilized,
+                "fit_wall_s_with_compile": fit_s, "dataset": meta}
+    save_lss_nl(model, args.out, metadata=metadata)
+    print(f"LSS-NL (order {args.order}) on {args.points} points, seed {args.seed}, {metadata['plant']} plant: "
+          f"spectral radius {float(info.spectral_radius_before):.4f}"
+          + (f", stabilized to {float(info.spectral_radius):.4f}" if stabilized else "")
+          + f"; fit {fit_s:.1f} s with compile\nmodel: {args.out}")
+    return 0
+
+
+#: The paper's appendix tables (LSS-NL rows): MAE T (K), MAE P (kW), sMRAE T, sMRAE P.
+PAPER_LSSNL = {
+    "one hour": {"paper LSS-NL1": (0.64, 3.43, 0.030, 0.54), "paper LSS-NL2": (0.67, 3.24, 0.031, 0.51),
+                 "paper LSS-NL3": (0.66, 3.55, 0.031, 0.55), "paper LSS-NL4": (0.77, 3.41, 0.037, 0.54),
+                 "paper LSS-NL5": (0.62, 4.32, 0.029, 0.63)},
+    "one day": {"paper LSS-NL1": (0.97, 3.57, 0.047, 0.55), "paper LSS-NL2": (0.73, 3.24, 0.035, 0.51),
+                "paper LSS-NL3": (0.77, 3.52, 0.037, 0.54), "paper LSS-NL4": (0.81, 3.43, 0.039, 0.54),
+                "paper LSS-NL5": (0.71, 4.33, 0.034, 0.63)},
+}
+
+
+def _cmd_evaluate(args) -> int:
+    from jbc.eval.forecast import WINDOWS, evaluate_models, format_forecast_table, plot_error_distributions
+    from jbc.models.lss_nl import load_lss_nl
+    from jbc.sims import datasets
+
+    models = {}
+    for path in args.models:
+        model, meta = load_lss_nl(path)
+        models[Path(path).stem] = model
+    if args.test_data is not None:
+        test, _ = datasets.load_dataset(args.test_data)
+    else:
+        plant, weather = _plant_from_args(args)
+        test, _ = datasets.test_set(args.test_seed, weather=weather, stop=args.stop, plant=plant,
+                                    progress=not args.quiet)
+    results = evaluate_models(models, test)
+    label = f"test set seed {args.test_seed}, {test.n_steps} blocks from {test.datetimes()[0]}"
+    for window in WINDOWS:
+        print(format_forecast_table(results, window, title=f"\nForecast errors, {window} ahead ({label})",
+                                    reference=PAPER_LSSNL[window] if args.paper else None))
+    if args.plot:
+        plot_error_distributions(results, args.plot, title=f"one day ahead, {label}")
+        print(f"\nfigure: {args.plot}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jbc", description="JAX building control: plant, models, MPC.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -226,6 +300,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("out/compare"), help="output folder (default ./out/compare)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(run=_cmd_compare_plants)
+
+    def plant_args(p):
+        p.add_argument("--plant", choices=("jax", "energyplus"), default="jax",
+                       help="where the data come from: the JAX plant (default) or EnergyPlus (--idf, --weather)")
+        p.add_argument("--idf", type=Path, help="EnergyPlus model for --plant energyplus")
+        p.add_argument("--weather", default="synthetic",
+                       help="'synthetic' (default: seeded synthetic Barcelona) or an EPW file")
+        p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+    p = sub.add_parser("identify", help="identify an LSS-NL model (N4SID + Kalman + RBF ridge)",
+                       description="Generate the paper's multisine training set and fit LSS-NL; writes HDF5.")
+    p.add_argument("--points", type=int, default=4000, help="15-minute training samples (default 4000)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the excitation and synthetic weather (default 1)")
+    p.add_argument("--order", type=int, default=8, help="state dimension (default 8)")
+    p.add_argument("--block-rows", type=int, default=20, help="N4SID block rows (default 20)")
+    p.add_argument("--gamma", type=float, default=0.1, help="RBF kernel gamma (default 0.1)")
+    p.add_argument("--alpha", type=float, default=1.0, help="ridge alpha (default 1.0)")
+    p.add_argument("--out", type=Path, default=Path("model.h5"), help="model file (default model.h5)")
+    plant_args(p)
+    p.set_defaults(run=_cmd_identify)
+
+    p = sub.add_parser("evaluate", help="forecast errors of models on the January-April test set",
+                       description="Sliding windows of one hour and one day; MAE and sMRAE of temperatures and "
+                                   "thermal power, in the paper's appendix format.")
+    p.add_argument("models", nargs="+", type=Path, metavar="MODEL.h5")
+    p.add_argument("--test-seed", type=int, default=0, help="seed of the test set (default 0)")
+    p.add_argument("--stop", default="05-01", help="end of the test set (default 05-01: January to April)")
+    p.add_argument("--test-data", type=Path, help="a saved test dataset instead of generating one")
+    p.add_argument("--paper", action="store_true", help="append the paper's LSS-NL rows")
+    p.add_argument("--plot", type=Path, metavar="FILE.png", help="temperature and power error distributions")
+    plant_args(p)
+    p.set_defaults(run=_cmd_evaluate)
 
     p = sub.add_parser("energyplus", help="EnergyPlus model tools", description="EnergyPlus model tools.")
     esub = p.add_subparsers(dest="energyplus_command", required=True)

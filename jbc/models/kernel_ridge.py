@@ -1,0 +1,218 @@
+r"""RBF kernel ridge regression, the non-linear output of LSS-NL (paper eq. 2, appendix A.2).
+
+The thermal power is regressed on the features ``w = (u, y)`` (12 inputs, 8
+outputs) with
+
+.. math::
+
+    z(w) = \sum_{i=1}^{N} c_i \, \varphi(w_i, w), \qquad
+    \varphi(a, b) = \exp(-\gamma \|a - b\|^2), \qquad
+    c = (K + \alpha I)^{-1} Z, \quad K_{ij} = \varphi(w_i, w_j),
+
+on standardised features (the `Standardizer` is part of the model), with the
+paper's ``gamma = 0.1`` and ``alpha = 1.0`` as defaults. This is exactly
+scikit-learn's ``KernelRidge(kernel="rbf", gamma=0.1, alpha=1.0)`` fitted on
+``StandardScaler``-transformed features: targets are neither centred nor
+scaled, so far from the data the prediction decays to 0.
+
+Everything is pure JAX and written for one instance: `fit_kernel_ridge` is
+jittable and vmappable over several datasets of one size, `predict` and
+`predict_grad` over query points or stacked models.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.linalg import cho_factor, cho_solve
+
+from jbc._validation import check_range, is_concrete
+from jbc.models.scaling import Standardizer, fit_standardizer, identity_standardizer
+
+__all__ = ["KernelRidge", "fit_kernel_ridge", "predict", "predict_grad", "rbf_kernel"]
+
+_HIGHEST = jax.lax.Precision.HIGHEST  # no TF32/bf16 passes in the distance products
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class KernelRidge:
+    """A fitted RBF kernel ridge regressor ``z = sum_i c_i exp(-gamma ||x_s - x_i||^2)``.
+
+    Attributes:
+      x_train: standardised training features ``x_i`` ``[N, d]``.
+      dual_coef: dual coefficients ``c`` ``[N, k]``.
+      gamma: kernel width ``gamma`` (scalar array), in standardised units.
+      x_scaler: maps raw features to standardised ones (the identity when
+        fitted with ``standardize=False``).
+    """
+
+    x_train: jax.Array
+    dual_coef: jax.Array
+    gamma: jax.Array
+    x_scaler: Standardizer
+
+    @property
+    def n_features(self) -> int:
+        """``d``, the feature count."""
+        return self.x_train.shape[-1]
+
+    @property
+    def n_targets(self) -> int:
+        """``k``, the target count."""
+        return self.dual_coef.shape[-1]
+
+
+def _sq_distances(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``||a_i - b_j||^2`` ``[Na, Nb]`` as ``||a||^2 + ||b||^2 - 2 a b^T``, clipped at 0.
+
+    The expansion is what scikit-learn computes; its absolute error is about
+    ``eps (||a||^2 + ||b||^2)``, which moves ``exp(-gamma d2)`` by a relative
+    ``gamma`` times that: harmless for standardised features.
+    """
+    aa = jnp.sum(jnp.square(a), axis=-1)
+    bb = jnp.sum(jnp.square(b), axis=-1)
+    ab = jnp.matmul(a, b.T, precision=_HIGHEST)
+    return jnp.maximum(aa[:, None] + bb[None, :] - 2.0 * ab, 0.0)
+
+
+def rbf_kernel(a: jax.Array, b: jax.Array, gamma) -> jax.Array:
+    """RBF kernel matrix ``K_ij = exp(-gamma ||a_i - b_j||^2)`` ``[Na, Nb]``.
+
+    Same formula as ``sklearn.metrics.pairwise.rbf_kernel`` (squared
+    distances by the norm expansion, clipped at 0). Unbatched; follows the
+    inputs' dtype.
+
+    Args:
+      a: points ``[Na, d]``.
+      b: points ``[Nb, d]``.
+      gamma: kernel width, scalar, > 0.
+    """
+    a, b = jnp.asarray(a), jnp.asarray(b)
+    return jnp.exp(-gamma * _sq_distances(a, b))
+
+
+def _as_float64(name: str, v) -> jax.Array:
+    arr = jnp.asarray(v)
+    if jnp.issubdtype(arr.dtype, jnp.integer) or arr.dtype == jnp.bool_:
+        arr = arr.astype(jnp.result_type(float))
+    if arr.dtype != jnp.float64:
+        hint = ("" if jax.config.read("jax_enable_x64") else
+                " (float64 is off: enable it with jax.config.update('jax_enable_x64', True) "
+                "in your entry point)")
+        raise ValueError(f"{name}: kernel ridge fitting needs float64, got {arr.dtype}{hint}")
+    return arr
+
+
+def fit_kernel_ridge(x: jax.Array, y: jax.Array, *, gamma=0.1, alpha=1.0,
+                     standardize: bool = True) -> KernelRidge:
+    """Fit ``c = (K + alpha I)^{-1} y`` in closed form by Cholesky.
+
+    With ``standardize`` the features are standardised first (the scaler is
+    fitted to ``x`` and stored in the model); targets are used as given, as
+    scikit-learn's ``KernelRidge`` does.
+
+    Float64 only: the Gram matrix has condition number up to ``N / alpha + 1``.
+    Shapes and dtypes are checked at trace time, values (finite, ``gamma > 0``,
+    ``alpha > 0``) when concrete. Jittable (``standardize`` static) and
+    vmappable over datasets ``[B, N, d]``, ``[B, N, k]``.
+
+    Args:
+      x: features ``[N, d]`` (the paper's ``w = (u, y)``, ``d = 20``).
+      y: targets ``[N, k]``, or ``[N]`` for ``k = 1``.
+      gamma: RBF width, > 0, in standardised units (paper: 0.1).
+      alpha: ridge penalty, > 0 (paper: 1.0).
+      standardize: standardise ``x`` as ``StandardScaler`` would (static).
+
+    Returns:
+      The fitted `KernelRidge` (``dual_coef`` is ``[N, k]`` even for 1-D ``y``).
+
+    Raises:
+      ValueError: a shape, dtype or value of ``x``, ``y``, ``gamma`` or
+        ``alpha`` is wrong.
+    """
+    x = _as_float64("x", x)
+    y = _as_float64("y", y)
+    if x.ndim != 2 or x.shape[0] < 1 or x.shape[1] < 1:
+        raise ValueError(f"x: expected features of shape [N, d], got shape {x.shape}")
+    if y.ndim == 1:
+        y = y[:, None]
+    if y.ndim != 2 or y.shape[0] != x.shape[0]:
+        raise ValueError(f"y: expected targets of shape [N] or [N, k] with N = {x.shape[0]} "
+                         f"(the rows of x), got shape {y.shape}")
+    gamma = jnp.asarray(gamma, x.dtype)
+    alpha = jnp.asarray(alpha, x.dtype)
+    if gamma.ndim or alpha.ndim:
+        raise ValueError(f"gamma, alpha: expected scalars, got shapes {gamma.shape}, {alpha.shape}")
+    check_range("fit_kernel_ridge", "gamma", gamma, 0.0, float("inf"), lo_open=True, hi_open=True)
+    check_range("fit_kernel_ridge", "alpha", alpha, 0.0, float("inf"), lo_open=True, hi_open=True)
+    if is_concrete(x, y):
+        if not bool(jnp.all(jnp.isfinite(x))):
+            raise ValueError("x: expected finite values, found NaN or inf")
+        if not bool(jnp.all(jnp.isfinite(y))):
+            raise ValueError("y: expected finite values, found NaN or inf")
+
+    return _fit(x, y, gamma, alpha, standardize=standardize)
+
+
+@jax.jit(static_argnames="standardize")
+def _fit(x, y, gamma, alpha, *, standardize: bool) -> KernelRidge:
+    # one compiled program per shape for eager callers; inlined under an outer jit or vmap
+    scaler = fit_standardizer(x) if standardize else identity_standardizer(x.shape[1], x.dtype)
+    x_s = scaler.transform(x)
+    n = x_s.shape[0]
+    K = rbf_kernel(x_s, x_s, gamma)
+    # sklearn zeroes the diagonal distances of a Gram matrix: K_ii = 1 exactly
+    K = K.at[jnp.arange(n), jnp.arange(n)].set(1.0 + alpha)
+    c = cho_solve(cho_factor(K, lower=True), y)
+    return KernelRidge(x_train=x_s, dual_coef=c, gamma=gamma, x_scaler=scaler)
+
+
+def _check_query(model: KernelRidge, x: jax.Array) -> jax.Array:
+    x = jnp.asarray(x)
+    d = model.n_features
+    if x.ndim < 1 or x.shape[-1] != d:
+        raise ValueError(f"x: expected features of shape [..., {d}], got shape {x.shape}")
+    return x
+
+
+def predict(model: KernelRidge, x: jax.Array) -> jax.Array:
+    """Predictions ``z(x) = sum_i c_i exp(-gamma ||x_s - x_i||^2)`` ``[..., k]``.
+
+    Pure and differentiable; ``x`` is one point ``[d]`` or any batch
+    ``[..., d]`` of raw (unstandardised) features. For a stacked model, `vmap`.
+
+    Args:
+      model: a fitted `KernelRidge`.
+      x: raw features ``[..., d]``.
+    """
+    x = _check_query(model, x)
+    lead = x.shape[:-1]
+    x_s = model.x_scaler.transform(x.reshape(-1, model.n_features))
+    K = rbf_kernel(x_s, model.x_train, model.gamma)  # [M, N]
+    z = jnp.matmul(K, model.dual_coef, precision=_HIGHEST)
+    return z.reshape(*lead, model.n_targets)
+
+
+def predict_grad(model: KernelRidge, x: jax.Array) -> jax.Array:
+    """Analytic Jacobian ``dz/dx`` ``[k, d]`` at one raw point ``x [d]``.
+
+    ``dz/dx = sum_i c_i (-2 gamma) (x_s - x_i) exp(-gamma ||x_s - x_i||^2) / scale``,
+    with the differences formed directly (no cancellation). Equal to
+    ``jax.jacfwd(predict, argnums=1)``; `vmap` over points for a batch.
+
+    Args:
+      model: a fitted `KernelRidge`.
+      x: one raw feature vector ``[d]``.
+    """
+    x = _check_query(model, x)
+    if x.ndim != 1:
+        raise ValueError(f"x: expected one point of shape [{model.n_features}], got shape "
+                         f"{x.shape} (vmap over points for a batch)")
+    diff = model.x_scaler.transform(x) - model.x_train  # [N, d]
+    phi = jnp.exp(-model.gamma * jnp.sum(jnp.square(diff), axis=-1))  # [N]
+    g_s = -2.0 * model.gamma * jnp.einsum("nk,n,nd->kd", model.dual_coef, phi, diff,
+                                          precision=_HIGHEST)
+    return g_s / model.x_scaler.scale

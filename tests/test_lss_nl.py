@@ -1,0 +1,181 @@
+"""LSS-NL predictor and the forecast evaluation: protocol, transformations, files, metrics."""
+
+from __future__ import annotations
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jbc import signals
+from jbc.eval import forecast
+from jbc.models import kernel_ridge as kr
+from jbc.models.linear import LinearStateSpace, simulate_states
+from jbc.models.lss_nl import LssNl, fit_arrays, fit_lss_nl, load_lss_nl, save_lss_nl, stack
+from jbc.models.scaling import identity_standardizer
+from jbc.signals import Trajectory
+from tests.helpers import assert_allclose
+
+N_U, N_Y = 12, 8
+
+
+def _system(key, n=4, radius=0.5):
+    """A random stable system with the model's channel counts (noise-free, K = 0)."""
+    ka, kb, kc, kd = jax.random.split(key, 4)
+    a = jax.random.normal(ka, (n, n))
+    a = radius * a / jnp.max(jnp.abs(jnp.linalg.eigvals(a)))
+    return LinearStateSpace(a, jax.random.normal(kb, (n, N_U)) * 0.3, jax.random.normal(kc, (N_Y, n)),
+                            0.1 * jax.random.normal(kd, (N_Y, N_U)), jnp.zeros((n, N_Y)))
+
+
+def _trajectory(values_u, y, z) -> Trajectory:
+    names = signals.MODEL_INPUTS + signals.OUTPUTS + signals.NONLINEAR
+    return Trajectory.from_columns(dict(zip(names, np.concatenate([values_u, y, z], axis=1).T)),
+                                   start_s=1.4832e9, step_s=900.0)
+
+
+@pytest.fixture(scope="module")
+def data():
+    key = jax.random.key(0)
+    sys = _system(key)
+    u = np.asarray(jax.random.normal(jax.random.key(1), (900, N_U)))
+    y, _ = simulate_states(sys, jnp.zeros(4), jnp.asarray(u))
+    y = np.asarray(y) + 20.0
+    z = (1.0 + np.tanh(u[:, :1] + 0.3 * (y[:, :1] - 20.0)))  # a smooth p_th, kW
+    return sys, u, y, z
+
+
+@pytest.fixture(scope="module")
+def fitted(data):
+    _, u, y, z = data
+    model, info = fit_lss_nl(_trajectory(u, y, z), order=4, block_rows=10)
+    return model, info
+
+
+def test_identified_model_forecasts_its_own_system(fitted, data):
+    """Noise-free data of an order-4 system: one-day windows are predicted almost exactly."""
+    model, info = fitted
+    _, u, y, z = data
+    assert not bool(info.stabilized)
+    res = forecast.forecast_errors(model, _trajectory(u, y, z), 96, n_past=48)
+    # the model is exact up to the centring of u and y by their sample means (the initial transient
+    # shifts them slightly), so a few mK remain of the outputs' 1-2 K spread
+    assert res.mae_t < 0.01
+    # the ridge learns the smooth p_th to well below its spread (mean absolute deviation ~0.5 kW)
+    assert res.mae_p < 0.5 * float(np.mean(np.abs(z - z.mean())))
+
+
+def test_protocol_jit_grad_and_vmap(fitted, data):
+    model, _ = fitted
+    _, u, y, z = data
+    past = jnp.asarray(np.concatenate([u, y, z], axis=1)[:96])
+    u_f = jnp.asarray(u[96:120])
+    state = model.init_state(past)
+    yy, zz = model.predict(state, u_f)
+    assert yy.shape == (24, 8) and zz.shape == (24, 1) and state.shape == (4,)
+    yj, zj = jax.jit(lambda m, s, v: m.predict(s, v))(model, state, u_f)
+    assert_allclose(yj, yy, rtol=1e-12)
+    assert_allclose(zj, zz, rtol=1e-12)
+
+    def cost(v):
+        yv, zv = model.predict(state, v)
+        return jnp.sum(zv) + jnp.sum(yv ** 2) * 1e-3
+
+    g = jax.grad(cost)(u_f)
+    e = jnp.zeros_like(u_f).at[3, 5].set(1.0)
+    h = 1e-6
+    fd = (cost(u_f + h * e) - cost(u_f - h * e)) / (2 * h)
+    assert float(g[3, 5]) == pytest.approx(float(fd), rel=1e-6)  # central differences: O(h^2) + rounding/h
+    # two instances of one size stacked: vmap equals each alone
+    m2, _ = fit_arrays(jnp.asarray(u), jnp.asarray(y) * 1.1, jnp.asarray(z), order=4, block_rows=10)
+    both = stack([model, m2])
+    ys, zs = jax.vmap(lambda m: m.predict(m.init_state(past), u_f))(both)
+    assert_allclose(ys[0], yy, rtol=1e-10)
+    assert_allclose(ys[1], m2.predict(m2.init_state(past), u_f)[0], rtol=1e-10)
+
+
+def test_vmapped_fit_equals_single_fits(data):
+    _, u, y, z = data
+    us = jnp.stack([jnp.asarray(u), jnp.asarray(u[::-1])])
+    ys = jnp.stack([jnp.asarray(y), jnp.asarray(y[::-1])])
+    zs = jnp.stack([jnp.asarray(z), jnp.asarray(z[::-1])])
+    batch, _ = jax.vmap(lambda a, b, c: fit_arrays(a, b, c, order=4, block_rows=10))(us, ys, zs)
+    for i in range(2):
+        single, _ = fit_arrays(us[i], ys[i], zs[i], order=4, block_rows=10)
+        q = jnp.asarray(u[:5])
+        assert_allclose(kr.predict(jax.tree_util.tree_map(lambda x: x[i], batch.ridge), jnp.concatenate(
+            [q, jnp.asarray(y[:5])], 1)), kr.predict(single.ridge, jnp.concatenate([q, jnp.asarray(y[:5])], 1)),
+            rtol=1e-9)
+
+
+def test_save_load_round_trip_and_bad_files(fitted, data, tmp_path):
+    model, _ = fitted
+    _, u, y, z = data
+    path = tmp_path / "m.h5"
+    save_lss_nl(model, path, metadata={"points": 900, "seed": 3})
+    loaded, meta = load_lss_nl(path)
+    assert meta == {"points": 900, "seed": 3}
+    for a, b in zip(jax.tree_util.tree_leaves(model), jax.tree_util.tree_leaves(loaded)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match="not a readable HDF5"):
+        load_lss_nl(tmp_path / "missing.h5")
+    (tmp_path / "junk.h5").write_bytes(b"not hdf5")
+    with pytest.raises(ValueError, match="not a readable HDF5"):
+        load_lss_nl(tmp_path / "junk.h5")
+    with h5py.File(path, "a") as f:
+        del f["params"][".linear.A"]
+    with pytest.raises(ValueError, match="damaged"):
+        load_lss_nl(path)
+    with h5py.File(tmp_path / "other.h5", "w") as f:
+        f.attrs["format"] = "something else"
+    with pytest.raises(ValueError, match="not an LSS-NL model"):
+        load_lss_nl(tmp_path / "other.h5")
+
+
+def test_fit_refuses_bad_input(data):
+    _, u, y, z = data
+    traj = _trajectory(u, y, z)
+    with pytest.raises(ValueError, match="lacks"):
+        fit_lss_nl(traj.select(signals.MODEL_INPUTS))
+    with pytest.raises(ValueError, match="needs more than"):
+        fit_lss_nl(traj.isel(0, 50))
+
+
+def test_smrae_and_windows():
+    assert float(forecast.smrae(jnp.array([1.0, 0.0]), jnp.array([3.0, 0.0]))) == pytest.approx(0.5)
+    assert float(forecast.smrae(jnp.array([2.0]), jnp.array([-2.0]))) == pytest.approx(2.0)
+    np.testing.assert_array_equal(forecast.window_starts(20, 4, 8), [8, 12, 16])
+
+
+def test_windows_are_aligned_with_the_truth():
+    """A model that returns its inputs' first 8 columns as y: errors vanish only if windows line up."""
+    lin = LinearStateSpace(jnp.zeros((1, 1)), jnp.zeros((1, N_U)), jnp.zeros((N_Y, 1)),
+                           jnp.eye(N_Y, N_U), jnp.zeros((1, N_Y)))
+    ridge = kr.KernelRidge(jnp.zeros((1, N_U + N_Y)), jnp.zeros((1, 1)), jnp.asarray(0.1),
+                           identity_standardizer(N_U + N_Y))
+    model = LssNl(lin, identity_standardizer(N_U), identity_standardizer(N_Y), ridge)
+    u = np.random.default_rng(0).normal(size=(300, N_U))
+    y = u[:, :8]
+    z = np.zeros((300, 1))
+    res = forecast.forecast_errors(model, _trajectory(u, y, z), 96, n_past=10)
+    assert res.mae_t == 0.0 and res.mae_p == 0.0
+    assert res.t_errors.size == 3 * 96 * 8  # windows at 10, 106, 202
+
+
+def test_cli_identify_and_evaluate(tmp_path, capsys):
+    from jbc.cli import main
+
+    path = tmp_path / "m.h5"
+    assert main(["identify", "--points", "300", "--seed", "2", "--block-rows", "10", "--out", str(path),
+                 "--quiet"]) == 0
+    model, meta = load_lss_nl(path)
+    assert meta["points"] == 300 and meta["seed"] == 2 and meta["dataset"]["points"] == 300
+    capsys.readouterr()
+    assert main(["evaluate", str(path), "--stop", "01-04", "--paper", "--plot", str(tmp_path / "e.png"),
+                 "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "one hour ahead" in out and "one day ahead" in out and "| m " in out and "paper LSS-NL5" in out
+    assert (tmp_path / "e.png").exists()
+    assert main(["evaluate", str(tmp_path / "missing.h5")]) == 2
+    assert main(["identify", "--plant", "energyplus", "--out", str(path)]) == 2

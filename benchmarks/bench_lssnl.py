@@ -2,6 +2,11 @@
 
     python benchmarks/bench_lssnl.py [--points 4000] [--repeats 5]
 
+Known problem (not yet fixed): after generating the five datasets, the
+jitted fit can stop making progress in XLA's CPU runtime (no CPU use,
+``block_until_ready`` never returns), so this script has produced no
+results yet and BENCHMARKS.md has no section for it.
+
 Data: the paper's LSS-NL training sets on the JAX plant
 (`jbc.sims.datasets.lssnl_training_set`, seeds 1-5, ``--points`` each; not
 timed). Timed after compile, medians of ``--repeats``:

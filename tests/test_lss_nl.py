@@ -95,6 +95,7 @@ def test_protocol_jit_grad_and_vmap(fitted, data):
     assert_allclose(ys[1], m2.predict(m2.init_state(past), u_f)[0], rtol=1e-10)
 
 
+@pytest.mark.slow  # once hung in XLA's CPU runtime inside the suite (issue 5 note); n4sid and ridge vmap stay tested
 def test_vmapped_fit_equals_single_fits(data):
     _, u, y, z = data
     us = jnp.stack([jnp.asarray(u), jnp.asarray(u[::-1])])

@@ -42,6 +42,17 @@ def _cmd_weather(args) -> int:
     return 0
 
 
+def _report_kpis(rows, extra, out: Path, title: str) -> int:
+    """Print the KPI table, write it to ``out/kpis.md`` and say where the results are."""
+    from jbc.eval.kpi import format_kpi_table
+
+    table = format_kpi_table(rows, extra=extra, title=title)
+    print(table)
+    (out / "kpis.md").write_text(table + "\n")
+    print(f"\nresults: {out}/ (trajectories *.h5, figures *.png, kpis.md)")
+    return 0
+
+
 def _cmd_simulate(args) -> int:
     import json
 
@@ -49,7 +60,7 @@ def _cmd_simulate(args) -> int:
     from jbc.control.rule_based import RULE_BASED
     from jbc.control.runner import run_closed_loop
     from jbc.eval.figures import plot_closed_loop
-    from jbc.eval.kpi import control_kpis, format_kpi_table, kpis_as_dict
+    from jbc.eval.kpi import control_kpis, kpis_as_dict
     from jbc.sims import plant
     from jbc.sims.weather import read_epw, synthetic_weather
 
@@ -92,12 +103,8 @@ def _cmd_simulate(args) -> int:
         plot_closed_loop(res.trajectory, out / f"{name}.png", title=f"{controller.name} - {label}")
         (out / f"{name}.checkpoint.h5").unlink(missing_ok=True)
     first = calendar.to_datetime64(start, weather.location.utc_offset_h)
-    table = format_kpi_table(rows, extra=extra, title=f"Closed loop on the JAX plant: {label}, {args.days:g} days "
-                                                     f"from {first} (local standard time)")
-    print(table)
-    (out / "kpis.md").write_text(table + "\n")
-    print(f"\nresults: {out}/ (trajectories *.h5, figures *.png, kpis.md)")
-    return 0
+    return _report_kpis(rows, extra, out, f"Closed loop on the JAX plant: {label}, {args.days:g} days from {first} "
+                                          "(local standard time)")
 
 
 def _simulate_energyplus(args, names) -> int:
@@ -106,7 +113,7 @@ def _simulate_energyplus(args, names) -> int:
     from jbc.control.rule_based import RULE_BASED
     from jbc.control.runner import run_closed_loop_energyplus
     from jbc.eval.figures import plot_closed_loop
-    from jbc.eval.kpi import control_kpis, format_kpi_table, kpis_as_dict
+    from jbc.eval.kpi import control_kpis, kpis_as_dict
     from jbc.sims.energyplus import EnergyPlusPlant
     from jbc.sims.weather import synthetic_weather
 
@@ -134,12 +141,8 @@ def _simulate_energyplus(args, names) -> int:
                                                               "plant": "energyplus", "model": Path(args.idf).name,
                                                               "kpis": json.dumps(kpis_as_dict(kpis))})
             plot_closed_loop(res.trajectory, out / f"{name}.png", title=f"{controller.name} - EnergyPlus - {label}")
-    table = format_kpi_table(rows, extra=extra, title=f"Closed loop on EnergyPlus ({Path(args.idf).name}): {label}, "
-                                                     f"{args.days:g} days from {args.start}")
-    print(table)
-    (out / "kpis.md").write_text(table + "\n")
-    print(f"\nresults: {out}/ (trajectories *.h5, figures *.png, kpis.md)")
-    return 0
+    return _report_kpis(rows, extra, out, f"Closed loop on EnergyPlus ({Path(args.idf).name}): {label}, "
+                                          f"{args.days:g} days from {args.start}")
 
 
 def _cmd_compare_plants(args) -> int:

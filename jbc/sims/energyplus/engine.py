@@ -96,6 +96,19 @@ def serve(conn, idf: str, epw: str, run_dir: str, spec: dict) -> None:
         ctx["stopped"] = True
         api.runtime.stop_simulation(state)
 
+    def exchange(st, report):
+        """Send a block's report and wait for the next controls; a close (or a vanished parent) stops the run."""
+        try:
+            conn.send(report)
+            msg = conn.recv()
+        except (EOFError, OSError):  # the parent went away
+            msg = ("close",)
+        if msg[0] == "close":
+            ctx["stopped"] = True
+            api.runtime.stop_simulation(st)
+        else:
+            ctx["u"] = list(msg[1])
+
     def begin_zone_step(st):
         if ctx["stopped"]:
             return
@@ -138,17 +151,7 @@ def serve(conn, idf: str, epw: str, run_dir: str, spec: dict) -> None:
         if warm:
             ctx["last_warm"] = (list(ctx["end"]), mean)
             return
-        t = ctx["steps"] * ex.zone_time_step(st) * 3600.0
-        try:
-            conn.send(("block", t, ctx["end"], mean))
-            msg = conn.recv()
-        except (EOFError, OSError):  # the parent went away
-            msg = ("close",)
-        if msg[0] == "close":
-            ctx["stopped"] = True
-            api.runtime.stop_simulation(st)
-        else:
-            ctx["u"] = list(msg[1])
+        exchange(st, ("block", ctx["steps"] * ex.zone_time_step(st) * 3600.0, ctx["end"], mean))
 
     def begin_run_period_step(st):
         # the first zone step of the run period: report the state at the start, take the first controls
@@ -156,16 +159,7 @@ def serve(conn, idf: str, epw: str, run_dir: str, spec: dict) -> None:
             return
         ctx["ready_sent"] = True
         end, mean = ctx.get("last_warm", ([float("nan")] * len(sensors),) * 2)
-        try:
-            conn.send(("ready", 0.0, end, mean))
-            msg = conn.recv()
-        except (EOFError, OSError):
-            msg = ("close",)
-        if msg[0] == "close":
-            ctx["stopped"] = True
-            api.runtime.stop_simulation(st)
-        else:
-            ctx["u"] = list(msg[1])
+        exchange(st, ("ready", 0.0, end, mean))
 
     def begin(st):
         begin_zone_step(st)

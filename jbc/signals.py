@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc import calendar
+from jbc._hdf5 import atomic_write, check_format, open_checked
 
 FORMAT = "jbc.trajectory"
 FORMAT_VERSION = 1
@@ -255,11 +256,8 @@ class Trajectory:
         if isinstance(target, h5py.Group):
             self._write_group(target, name, attrs)
             return
-        path = Path(target)
-        tmp = path.with_name(path.name + ".tmp")
-        with h5py.File(tmp, "w") as f:
+        with atomic_write(target) as f:
             self._write_group(f, name, attrs)
-        tmp.replace(path)  # atomic: an interrupted write never leaves a half file
 
     def _write_group(self, parent: h5py.Group, name: str, attrs) -> None:
         if name in parent:
@@ -278,28 +276,15 @@ class Trajectory:
         """Read what `to_hdf5` wrote; ``ValueError`` for a wrong or corrupt file."""
         if isinstance(source, h5py.Group):
             return cls._read_group(source, name, source.file.filename)
-        path = Path(source)
-        if not path.is_file():
-            raise ValueError(f"Trajectory.from_hdf5: no such file {path}")
-        try:
-            f = h5py.File(path, "r")
-        except OSError as err:
-            raise ValueError(f"Trajectory.from_hdf5: {path} is not a readable HDF5 file ({err})") from None
-        with f:
-            return cls._read_group(f, name, path)
+        with open_checked(source, "Trajectory.from_hdf5") as f:
+            return cls._read_group(f, name, source)
 
     @classmethod
     def _read_group(cls, parent: h5py.Group, name: str, where) -> "Trajectory":
         if name not in parent:
             raise ValueError(f"{where}: no group {name!r} (has {', '.join(parent) or 'nothing'})")
         g = parent[name]
-        fmt = g.attrs.get("format")
-        if fmt != FORMAT:
-            raise ValueError(f"{where}/{name}: format attribute is {fmt!r}, expected {FORMAT!r}")
-        version = int(g.attrs.get("format_version", -1))
-        if version > FORMAT_VERSION or version < 1:
-            raise ValueError(f"{where}/{name}: format_version {version} is not supported "
-                             f"(this jbc reads 1..{FORMAT_VERSION})")
+        check_format(g, FORMAT, FORMAT_VERSION, f"{where}/{name}")
         try:
             values = np.asarray(g["values"])
             traj = cls(jnp.asarray(values), tuple(str(c) for c in g.attrs["channels"]),

@@ -25,12 +25,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import h5py
 import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from jbc._hdf5 import atomic_write, open_checked
 from jbc.control.admissible import SAFE_ACTION, AdmissibleSet
 from jbc.control.protocol import INFO_CHANNELS, Forecast, Observation, Status, StepInfo
 from jbc.signals import Trajectory
@@ -134,8 +134,7 @@ def _fingerprint(*trees, extra: str) -> str:
 
 def _save_checkpoint(path: Path, fingerprint: str, next_block: int, carry, rows_values, rows_info,
                      complete: bool) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
+    with atomic_write(path) as f:
         f.attrs.update(format=CHECKPOINT_FORMAT, format_version=CHECKPOINT_VERSION, fingerprint=fingerprint,
                        next_block=next_block, complete=complete)
         f.create_dataset("values", data=np.asarray(rows_values))
@@ -143,17 +142,11 @@ def _save_checkpoint(path: Path, fingerprint: str, next_block: int, carry, rows_
         g = f.create_group("carry")
         for i, leaf in enumerate(jax.tree_util.tree_leaves(carry)):
             g.create_dataset(str(i), data=np.asarray(leaf))
-    tmp.replace(path)
 
 
 def _load_checkpoint(path: Path, fingerprint: str, carry_template):
-    try:
-        f = h5py.File(path, "r")
-    except OSError as err:
-        raise ValueError(f"checkpoint {path}: not a readable HDF5 file ({err})") from None
-    with f:
-        if f.attrs.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"checkpoint {path}: not a jbc closed-loop checkpoint")
+    with open_checked(path, "checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION,
+                      "jbc.control.runner.run_closed_loop") as f:
         if f.attrs.get("fingerprint") != fingerprint:
             raise ValueError(f"checkpoint {path}: written by a different run (controller, plant, drivers or "
                              "period differ); delete it or choose another path")

@@ -35,13 +35,13 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import NamedTuple
 
-import h5py
 import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
 from jbc import calendar, signals
+from jbc._hdf5 import atomic_write, open_checked
 from jbc.signals import Trajectory
 from jbc.sims import excitation
 from jbc.sims.energyplus.plant import EnergyPlusPlant
@@ -388,12 +388,9 @@ def save_dataset(traj: Trajectory, path, **meta) -> None:
     except (TypeError, ValueError) as err:
         raise ValueError(f"meta: expected JSON-serialisable values (str, numbers, bools, None, lists, dicts): "
                          f"{err}") from None
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
+    with atomic_write(path) as f:
         f.attrs.update(format=FORMAT, format_version=FORMAT_VERSION, meta=text)
         traj.to_hdf5(f, "trajectory")
-    tmp.replace(path)
 
 
 def load_dataset(path) -> Dataset:
@@ -403,22 +400,7 @@ def load_dataset(path) -> Dataset:
       ValueError: no such file, not HDF5, not a jbc dataset (format), a newer
         format version, or a corrupt or incomplete file.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"load_dataset: no such file {path}")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as err:
-        raise ValueError(f"load_dataset: {path} is not a readable HDF5 file ({err})") from None
-    with f:
-        fmt = f.attrs.get("format")
-        if fmt != FORMAT:
-            raise ValueError(f"load_dataset: {path}: format attribute is {fmt!r}, expected {FORMAT!r} "
-                             f"(written by jbc.sims.datasets.save_dataset)")
-        version = int(f.attrs.get("format_version", -1))
-        if not 1 <= version <= FORMAT_VERSION:
-            raise ValueError(f"load_dataset: {path}: format_version {version} is not supported "
-                             f"(this jbc reads 1..{FORMAT_VERSION})")
+    with open_checked(path, "load_dataset", FORMAT, FORMAT_VERSION, "jbc.sims.datasets.save_dataset") as f:
         try:
             meta = json.loads(str(f.attrs["meta"]))
         except KeyError:

@@ -2,11 +2,6 @@
 
     python benchmarks/bench_lssnl.py [--points 4000] [--repeats 5]
 
-Known problem (not yet fixed): after generating the five datasets, the
-jitted fit can stop making progress in XLA's CPU runtime (no CPU use,
-``block_until_ready`` never returns), so this script has produced no
-results yet and BENCHMARKS.md has no section for it.
-
 Data: the paper's LSS-NL training sets on the JAX plant
 (`jbc.sims.datasets.lssnl_training_set`, seeds 1-5, ``--points`` each; not
 timed). Timed after compile, medians of ``--repeats``:
@@ -14,10 +9,11 @@ timed). Timed after compile, medians of ``--repeats``:
 - jbc: `jbc.models.lss_nl.fit_arrays` (standardise, N4SID order 8 with 20
   block rows, Kalman gain, RBF ridge by Cholesky) for one instance, and
   the five instances in one vmapped call;
-- nfoursid (its subspace and system identification: N4SID only) on the same standardised data, order 8
-  and 20 block rows, and its simulated-output accuracy against jbc's on the
-  same held-out data (the last 20 %, not fitted on; both simulated from a
-  least-squares state on the 96 steps before);
+- nfoursid (its subspace and system identification: N4SID only) against
+  jbc's `n4sid` (with the Kalman gain), both on the same standardised first
+  80 % of the data, order 8 and 20 block rows, and their simulated-output
+  accuracy on the same held-out data (the last 20 %, not fitted on; both
+  simulated from a least-squares state on the 96 steps before);
 - scikit-learn's ``KernelRidge(kernel="rbf", gamma=0.1, alpha=1.0)`` fit on
   the same standardised features against jbc's ridge alone.
 """
@@ -75,6 +71,7 @@ def main(argv=None):
 
     from jbc.models import kernel_ridge as kr
     from jbc.models.lss_nl import fit_arrays, training_arrays
+    from jbc.models.n4sid import n4sid
     from jbc.models.scaling import fit_standardizer
     from jbc.sims import datasets
 
@@ -110,6 +107,10 @@ def main(argv=None):
         return n4.system_identification(rank=8)[0]
 
     nf, _ = timed(nfoursid_fit, args.repeats)
+    un_fit, yn_fit = jnp.asarray(un[:n_fit]), jnp.asarray(yn[:n_fit])
+    n4 = jax.jit(lambda a, b: n4sid(a, b, order=8, block_rows=20))
+    jax.block_until_ready(n4(un_fit, yn_fit))
+    n4_jbc, _ = timed(lambda: n4(un_fit, yn_fit), args.repeats)
     ss = nfoursid_fit()
     lin = model.linear
     r2 = {name: held_out_r2(*(np.asarray(m) for m in abcd), un, yn, n_fit)
@@ -134,7 +135,9 @@ def main(argv=None):
     print(f"| jbc LSS-NL fit, one instance (N4SID + Kalman + ridge) | {compile_one:.1f} | {one:.3f} | - |")
     print(f"| jbc LSS-NL fit, five instances in one vmap | {compile_five:.1f} | {five:.3f} | "
           f"{5 * one / five:.2f}x the throughput of five single fits |")
-    print(f"| nfoursid N4SID alone, one instance | - | {nf:.3f} | jbc's whole LSS-NL fit {nf / one:.1f}x faster |")
+    print(f"| jbc N4SID + Kalman gain alone, one instance ({n_fit} points) | - | {n4_jbc:.3f} | - |")
+    print(f"| nfoursid N4SID alone, one instance ({n_fit} points) | - | {nf:.3f} | "
+          f"jbc's N4SID + Kalman {nf / n4_jbc:.1f}x faster |")
     print(f"| jbc ridge alone (Cholesky) | - | {ridge_jbc:.3f} | - |")
     print(f"| scikit-learn KernelRidge fit | - | {ridge_sk:.3f} | jbc {ridge_sk / ridge_jbc:.2f}x faster |")
     print(f"\nheld-out simulated-output R^2 (last 20 %, from a state fitted on the 96 steps before): "

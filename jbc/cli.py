@@ -242,7 +242,13 @@ def _cmd_evaluate(args) -> int:
         test, _ = datasets.test_set(args.test_seed, weather=weather, stop=args.stop, plant=plant,
                                     progress=not args.quiet)
     results = evaluate_models(models, test)
-    label = f"test set seed {args.test_seed}, {test.n_steps} blocks from {test.datetimes()[0]}"
+    if args.test_data is not None:
+        source = f"test set {Path(args.test_data).name}"
+    else:
+        plant_name = "EnergyPlus" if args.plant == "energyplus" else "JAX plant"
+        weather_name = "synthetic weather" if args.weather in (None, "synthetic") else Path(args.weather).name
+        source = f"test set seed {args.test_seed} on the {plant_name}, {weather_name}"
+    label = f"{source}, {test.n_steps} blocks from {test.datetimes()[0]}"
     for window in WINDOWS:
         print(format_forecast_table(results, window, title=f"\nForecast errors, {window} ahead ({label})",
                                     reference=PAPER_LSSNL[window] if args.paper else None))

@@ -13,3 +13,34 @@ def assert_allclose(actual, desired, rtol: float = RTOL, atol: float = ATOL, err
     """The one comparison helper of the suite (numpy's, with our defaults)."""
     np.testing.assert_allclose(np.asarray(actual), np.asarray(desired), rtol=rtol, atol=atol,
                                err_msg=err_msg)
+
+
+def unordered_lapack_calls(compiled_hlo: str) -> list[tuple[str, str]]:
+    """Pairs of LAPACK custom calls (or while loops) in the entry computation that XLA may run at once.
+
+    ``compiled_hlo`` is ``jax.jit(f).lower(...).compile().as_text()``. Two such
+    operations are ordered when one is a data ancestor of the other; unordered
+    batched LAPACK calls can deadlock XLA's CPU runtime (`jbc._lapack`).
+    """
+    import itertools
+    import re
+
+    entry = compiled_hlo[compiled_hlo.index("\nENTRY"):]
+    entry = entry[:entry.index("\n}")]
+    operands, heavy = {}, []
+    for line in entry.splitlines()[1:]:
+        m = re.match(r"\s*(?:ROOT )?%(\S+) = .*?\b([\w-]+)\((.*)", line)
+        if m is None:
+            continue
+        name, op, rest = m.groups()
+        operands[name] = set(re.findall(r"%([\w.-]+)", rest))
+        if "lapack_" in line or op == "while":
+            heavy.append(name)
+    ancestors: dict[str, set[str]] = {}
+    for name in operands:  # the entry computation lists operands before their users
+        ancestors[name] = set()
+        for o in operands[name]:
+            if o in operands:
+                ancestors[name] |= {o} | ancestors.get(o, set())
+    return [(a, b) for a, b in itertools.combinations(heavy, 2)
+            if a not in ancestors[b] and b not in ancestors[a]]

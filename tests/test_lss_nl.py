@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import h5py
 import jax
 import jax.numpy as jnp
@@ -15,7 +17,7 @@ from jbc.models.linear import LinearStateSpace, simulate_states
 from jbc.models.lss_nl import LssNl, fit_arrays, fit_lss_nl, load_lss_nl, save_lss_nl, stack
 from jbc.models.scaling import identity_standardizer
 from jbc.signals import Trajectory
-from tests.helpers import assert_allclose
+from tests.helpers import assert_allclose, unordered_lapack_calls
 
 N_U, N_Y = 12, 8
 
@@ -95,7 +97,14 @@ def test_protocol_jit_grad_and_vmap(fitted, data):
     assert_allclose(ys[1], m2.predict(m2.init_state(past), u_f)[0], rtol=1e-10)
 
 
-@pytest.mark.slow  # once hung in XLA's CPU runtime inside the suite (issue 5 note); n4sid and ridge vmap stay tested
+def test_vmapped_fit_runs_one_lapack_call_at_a_time():
+    # two unordered batched LAPACK calls deadlock XLA's CPU runtime on a 2-thread pool (`jbc._lapack`)
+    args = (jnp.zeros((2, 300, 12)), jnp.zeros((2, 300, 8)), jnp.zeros((2, 300, 1)))
+    for sizes in ({}, {"order": 4, "block_rows": 10}):
+        fit = jax.jit(jax.vmap(functools.partial(fit_arrays, **sizes)))
+        assert unordered_lapack_calls(fit.lower(*args).compile().as_text()) == []
+
+
 def test_vmapped_fit_equals_single_fits(data):
     _, u, y, z = data
     us = jnp.stack([jnp.asarray(u), jnp.asarray(u[::-1])])
@@ -119,7 +128,7 @@ def test_save_load_round_trip_and_bad_files(fitted, data, tmp_path):
     assert meta == {"points": 900, "seed": 3}
     for a, b in zip(jax.tree_util.tree_leaves(model), jax.tree_util.tree_leaves(loaded)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    with pytest.raises(ValueError, match="not a readable HDF5"):
+    with pytest.raises(ValueError, match="no such file"):
         load_lss_nl(tmp_path / "missing.h5")
     (tmp_path / "junk.h5").write_bytes(b"not hdf5")
     with pytest.raises(ValueError, match="not a readable HDF5"):
@@ -130,8 +139,12 @@ def test_save_load_round_trip_and_bad_files(fitted, data, tmp_path):
         load_lss_nl(path)
     with h5py.File(tmp_path / "other.h5", "w") as f:
         f.attrs["format"] = "something else"
-    with pytest.raises(ValueError, match="not an LSS-NL model"):
+    with pytest.raises(ValueError, match="format attribute is 'something else', expected 'jbc.lss_nl'"):
         load_lss_nl(tmp_path / "other.h5")
+    with h5py.File(tmp_path / "newer.h5", "w") as f:
+        f.attrs.update(format="jbc.lss_nl", format_version=99)
+    with pytest.raises(ValueError, match="format_version 99 is not supported"):
+        load_lss_nl(tmp_path / "newer.h5")
 
 
 def test_fit_refuses_bad_input(data):

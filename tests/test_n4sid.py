@@ -18,7 +18,7 @@ import pytest
 from scipy.optimize import linear_sum_assignment
 
 from jbc.models import LinearStateSpace, N4sidInfo, n4sid, simulate
-from tests.helpers import assert_allclose
+from tests.helpers import assert_allclose, unordered_lapack_calls
 
 n4sid_module = sys.modules["jbc.models.n4sid"]  # the package re-exports the function under the same name
 
@@ -102,7 +102,7 @@ def test_recovers_a_noise_free_system(noise_free):
     assert isinstance(model, LinearStateSpace) and isinstance(info, N4sidInfo)
     assert model.validate() is model
     assert eigenvalue_error(d["A"], model.A) < 1e-6
-    # the impulse response is basis-free: exact data give it to rounding (~1e-12 measured)
+    # the impulse response is basis-free: exact data give it to rounding (~1e-14 measured)
     assert_allclose(markov(model.A, model.B, model.C, model.D), markov(d["A"], d["B"], d["C"], d["D"]),
                     rtol=1e-8, atol=1e-8)
     sv = np.asarray(info.singular_values)
@@ -135,9 +135,9 @@ def test_agrees_with_nfoursid(noise_free):
         y_ref = np.asarray(simulate(ref_model, zero, jnp.asarray(d["u_val"])))
         assert np.all(r2(y_ours, d["y_val"]) > 0.99) and np.all(r2(y_ref, d["y_val"]) > 0.99)
         # noise-free: both are exact for a true order-6 system, so they differ by rounding amplified
-        # by the conditioning of the Hankel blocks (6e-14 of std(y) measured): 1e-8.
+        # by the conditioning of the Hankel blocks (1.3e-14 of std(y) measured): 1e-8.
         # 5 % innovation noise: both are consistent, each off by O(sigma_e / sqrt(T)) in a different
-        # way (2.5e-4 of std(y) measured): 1e-2.
+        # way (5.5e-5 of std(y) measured): 1e-2.
         assert np.max(np.abs(y_ours - y_ref)) < tol * scale
 
 
@@ -152,16 +152,19 @@ def test_consistent_under_innovation_noise():
             while np.max(np.abs(np.linalg.eigvals(A - K @ C))) > 0.95:
                 K *= 0.7
             u, e = rng.normal(size=(T, 2)), 0.3 * rng.normal(size=(T, 2))
-            model, info = fit(u, innovation_data(A, B, C, D, K, u, e), 4)
+            y = innovation_data(A, B, C, D, K, u, e)
+            model, info = fit(u, y, 4)
             errs.append(eigenvalue_error(A, model.A))
             if T == 16000:
-                # K: the basis-free noise impulse response C A^k K, and the innovation variance
+                # K: the basis-free noise impulse response C A^k K, and the innovation variance. K's bias
+                # falls as rho(A - K C)^block_rows (0.90-0.93 here): 0.023-0.034 measured at 15 block rows.
+                model, info = n4sid(u, y, order=4, block_rows=15)
                 assert_allclose(markov(model.A, model.K, model.C, np.eye(2), 4), markov(A, K, C, np.eye(2), 4),
-                                rtol=0, atol=0.1)
+                                rtol=0, atol=0.06)
                 assert_allclose(np.diag(np.asarray(info.R)), 0.09, rtol=0.2)  # ~ var(e) = 0.3^2
         errors[T] = float(np.mean(errs))
     assert errors[16000] < 0.5 * errors[1000]
-    assert errors[16000] < 0.01  # 0.0027 measured (0.017 at T = 1000)
+    assert errors[16000] < 0.01  # 0.0029 measured (0.017 at T = 1000)
 
 
 def _noisy_batch(n_sets: int = 3, T: int = 1000):
@@ -182,6 +185,13 @@ def test_jit_vmap_equals_a_loop():
         for a, b in zip(jax.tree_util.tree_leaves(batched), jax.tree_util.tree_leaves(single)):
             # the same LAPACK kernels per instance; batching only reorders a few reductions
             assert_allclose(np.asarray(a[k], float), np.asarray(b, float), rtol=1e-9, atol=1e-11)
+
+
+@pytest.mark.parametrize("stabilize", [True, False])
+def test_vmapped_n4sid_runs_one_lapack_call_at_a_time(stabilize):
+    # unordered batched LAPACK calls deadlock XLA's CPU runtime (`jbc._lapack`)
+    run = jax.jit(jax.vmap(partial(n4sid, order=4, block_rows=8, stabilize=stabilize)))
+    assert unordered_lapack_calls(run.lower(jnp.zeros((3, 200, 2)), jnp.zeros((3, 200, 3))).compile().as_text()) == []
 
 
 @pytest.mark.slow

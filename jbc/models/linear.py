@@ -178,8 +178,8 @@ def kalman_gain(A: jax.Array, C: jax.Array, Q: jax.Array, R: jax.Array, S: jax.A
     n = A.shape[-1]
     if S is None:
         S = jnp.zeros((n, C.shape[-2]), jnp.result_type(A, C))
-    Rinv_C = jnp.linalg.solve(R, C)  # [p, n]
-    Rinv_St = jnp.linalg.solve(R, S.T)  # [p, n], (S R^-1)^T
+    # R^-1 C and (S R^-1)^T, [p, n] each, from one factorisation
+    Rinv_C, Rinv_St = jnp.split(jnp.linalg.solve(R, jnp.concatenate([C, S.T], axis=1)), 2, axis=1)
     A_s = A - Rinv_St.T @ C
     Q_s = Q - Rinv_St.T @ S.T
     # control-form doubling on (A_s^T, C^T): A_k -> 0, H_k -> P

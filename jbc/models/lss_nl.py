@@ -20,14 +20,14 @@ from __future__ import annotations
 import functools
 import json
 from dataclasses import dataclass
-from pathlib import Path
 
-import h5py
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jbc import signals
+from jbc._hdf5 import atomic_write, open_checked
+from jbc._lapack import after
 from jbc.models import kernel_ridge as kr
 from jbc.models.linear import LinearStateSpace, filter_state, simulate
 from jbc.models.n4sid import N4sidInfo, n4sid
@@ -70,9 +70,7 @@ class LssNl:
 def _fit_arrays(u, y, z, *, order, block_rows, gamma, alpha):
     u_sc, y_sc = fit_standardizer(u), fit_standardizer(y)
     linear, info = n4sid(u_sc.transform(u), y_sc.transform(y), order=order, block_rows=block_rows)
-    # The ridge waits for N4SID: XLA may otherwise run the two LAPACK-heavy parts at once on its CPU
-    # thread pool, and in the test suite such runs deadlocked (no CPU use, no progress).
-    (u, y, z), linear = jax.lax.optimization_barrier(((u, y, z), linear))
+    u, y, z = after((u, y, z), linear, info)  # one LAPACK call at a time (`jbc._lapack`)
     ridge = kr.fit_kernel_ridge(jnp.concatenate([u, y], axis=-1), z, gamma=gamma, alpha=alpha)
     return LssNl(linear, u_sc, y_sc, ridge), info
 
@@ -123,46 +121,34 @@ def _leaves(model: LssNl) -> dict[str, np.ndarray]:
 
 def save_lss_nl(model: LssNl, path, *, metadata: dict | None = None) -> None:
     """Write ``model`` to HDF5 (atomically): its arrays, channel names, format version and ``metadata``."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
+    with atomic_write(path) as f:
         f.attrs.update(format=MODEL_FORMAT, format_version=MODEL_VERSION,
                        inputs=list(signals.MODEL_INPUTS), outputs=list(signals.OUTPUTS),
                        nonlinear=list(signals.NONLINEAR), metadata=json.dumps(metadata or {}))
         g = f.create_group("params")
         for k, v in _leaves(model).items():
             g.create_dataset(k, data=v)
-    tmp.replace(path)
 
 
 def load_lss_nl(path) -> tuple[LssNl, dict]:
     """Read a model written by `save_lss_nl`; ``ValueError`` for a missing, foreign or damaged file."""
-    path = Path(path)
-    try:
-        f = h5py.File(path, "r")
-    except (OSError, FileNotFoundError) as err:
-        raise ValueError(f"{path}: not a readable HDF5 file ({err})") from None
-    with f:
-        if f.attrs.get("format") != MODEL_FORMAT:
-            raise ValueError(f"{path}: not an LSS-NL model file (format {f.attrs.get('format')!r})")
-        if int(f.attrs.get("format_version", -1)) != MODEL_VERSION:
-            raise ValueError(f"{path}: LSS-NL format version {f.attrs.get('format_version')!r}; "
-                             f"this jbc reads {MODEL_VERSION}")
-        if [str(c) for c in f.attrs["inputs"]] != list(signals.MODEL_INPUTS) or \
-                [str(c) for c in f.attrs["outputs"]] != list(signals.OUTPUTS):
-            raise ValueError(f"{path}: the model's channels differ from jbc's {signals.MODEL_INPUTS} -> "
-                             f"{signals.OUTPUTS}")
+    where = f"load_lss_nl: {path}"
+    with open_checked(path, "load_lss_nl", MODEL_FORMAT, MODEL_VERSION, "jbc.models.lss_nl.save_lss_nl") as f:
         try:
+            inputs, outputs = ([str(c) for c in f.attrs[k]] for k in ("inputs", "outputs"))
             arrays = {k: np.asarray(f["params"][k]) for k in f["params"]}
-        except (KeyError, OSError) as err:
-            raise ValueError(f"{path}: damaged model file ({err})") from None
-        metadata = json.loads(f.attrs.get("metadata", "{}"))
+            metadata = json.loads(f.attrs.get("metadata", "{}"))
+        except (KeyError, OSError, json.JSONDecodeError) as err:
+            raise ValueError(f"{where}: damaged model file ({err})") from None
+    if inputs != list(signals.MODEL_INPUTS) or outputs != list(signals.OUTPUTS):
+        raise ValueError(f"{where}: the model's channels {inputs} -> {outputs} differ from jbc's "
+                         f"{list(signals.MODEL_INPUTS)} -> {list(signals.OUTPUTS)}")
     template = _template(arrays)
     flat, treedef = jax.tree_util.tree_flatten_with_path(template)
     try:
         leaves = [jnp.asarray(arrays[jax.tree_util.keystr(p)]) for p, _ in flat]
     except KeyError as err:
-        raise ValueError(f"{path}: damaged model file (no array {err})") from None
+        raise ValueError(f"{where}: damaged model file (no array {err})") from None
     model = jax.tree_util.tree_unflatten(treedef, leaves)
     model.linear.validate()
     return model, metadata

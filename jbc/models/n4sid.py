@@ -1,36 +1,46 @@
 """N4SID subspace identification of a `LinearStateSpace` in innovation form, in pure JAX.
 
-Algorithm: the combined deterministic-stochastic "algorithm 2" of Van
-Overschee & De Moor (1996, *Subspace Identification for Linear Systems*,
-sec. 4.3.2, fig. 4.7) with the robust weighting of their fig. 4.8
-(``W1 = I``, ``W2 = Pi_{Uf-perp}``), computed from one LQ factor:
+Algorithm: the oblique projection and robust weighting of Van Overschee &
+De Moor (1996, *Subspace Identification for Linear Systems*, sec. 4.3,
+figs. 4.7-4.8: ``W1 = I``, ``W2 = Pi_{Uf-perp}``) for the extended
+observability matrix, then one state sequence whose shift gives the system
+matrices by least squares (as in MOESP-type and most practical N4SID
+codes), computed from one LQ factor:
 
 1. Block Hankel matrices of ``i = block_rows`` past and ``i`` future rows,
    ``j = T - 2 i + 1`` columns, stacked as
-   ``[U_{i+1|2i-1}; U_{i|i}; U_{0|i-1}; Y_{0|i-1}; Y_{i|i}; Y_{i+1|2i-1}]``;
-   one QR of its transpose (``H = L Q^T``, ``L`` lower triangular). In that
-   order both oblique projections ``O_i = Y_f /_{U_f} W_p`` and
-   ``O_{i-1} = Y_f^- /_{U_f^-} W_p^+`` are contiguous blocks of ``L``, and
-   every later step works on coefficient rows of ``L`` (``Q`` is never
-   formed: for signals ``a Q^T, b Q^T``, ``(a Q^T)(b Q^T)^T = a b^T``).
+   ``[U_{i+1|2i-1}; U_{i|i}; U_{0|i-1}; Y_{0|i-1}; Y_{i|i}; Y_{i+1|2i-1}]``
+   (future inputs ``U_f``, past data ``W_p``, future outputs ``Y_f``); one
+   QR of its transpose (``H = L Q^T``, ``L`` lower triangular). The oblique
+   projection ``O_i = Y_f /_{U_f} W_p = M_i W_p`` is computed on coefficient
+   rows of ``L`` (``Q`` is never formed: for signals ``a Q^T, b Q^T``,
+   ``(a Q^T)(b Q^T)^T = a b^T``).
 2. SVD of ``O_i Pi_{Uf-perp}``; the ``order`` leading singular vectors give
    the extended observability matrix ``Gamma_i = U_1 S_1^{1/2}``.
-3. State sequences ``X_i = Gamma_i^+ O_i``, ``X_{i+1} = Gamma_{i-1}^+ O_{i-1}``
-   (``Gamma_{i-1}``: ``Gamma_i`` without its last block row, same basis).
-4. ``[X_{i+1}; Y_{i|i}] = [[A, B], [C, D]] [X_i; U_{i|i}] + [rho_w; rho_v]`` by
-   least squares; ``[[Q, S], [S^T, R]]`` is the residual covariance.
+3. The state sequence in time, ``X = Gamma_i^+ M_i W_p`` ``[n, j]``: column
+   ``t`` is the (non-steady) Kalman state at step ``t + i``.
+4. ``[x_{k+1}; y_k] = [[A, B], [C, D]] [x_k; u_k] + [rho_w; rho_v]`` by least
+   squares over the ``j - 1`` shifted pairs; ``[[Q, S], [S^T, R]]`` is the
+   residual covariance.
 5. ``K`` from the filter Riccati equation (`kalman_gain`) on ``(A, C, Q, R, S)``,
    with ``Q`` and ``R`` raised by ``1e-9`` of the state and output variances
    so the Riccati equation is always well posed (noise-free data give
    ``Q = R = S = 0``).
 
-With a white input, ``A, B, C, D`` are consistent for any ``block_rows``
-(the eigenvalue error falls as ``1/sqrt(T)``); with a coloured input they
-carry a bias that vanishes as ``block_rows`` grows. ``Q, R, S`` and hence
-``K`` are the covariances of non-steady-state Kalman states over a horizon of
-``block_rows`` steps: biased by roughly ``rho(A - K C)^block_rows`` whatever
-the input (measured: the noise impulse response ``C A^k K`` off by 0.05 at
-``block_rows = 8``, 0.006 at 30, for ``rho(A - K C) = 0.93``).
+Noise-free data of a true order-``n`` system give ``A, B, C, D`` to
+rounding. With a white input, ``A, B, C, D`` are consistent for any
+``block_rows`` (the eigenvalue error falls as ``1/sqrt(T)``); with a
+coloured input they carry a bias that vanishes as ``block_rows`` grows.
+``Q, R, S`` and hence ``K`` come from non-steady-state Kalman states over a
+horizon of ``block_rows`` steps: biased by roughly ``rho(A - K C)^block_rows``
+whatever the input (measured: the noise impulse response ``C A^k K`` off by
+0.09 at ``block_rows = 8``, 0.03 at 15, 0.015 at 30, for ``rho(A - K C)`` of
+0.90-0.93). On the building's multisine data the shifted sequence gave
+better held-out simulations than the two sequences ``X_i, X_{i+1}`` of
+the book's algorithm 2 (R^2 0.83 against 0.81 at 20 block rows), and
+stable estimates at 10 to 30 block rows where algorithm 2 gave spectral
+radii up to 1.6 (order 8, the seed-1 training set of 4000 points, fitted on
+the first 80 % and simulated on the rest).
 
 Stabilisation (``stabilize=True``): when the spectral radius of the estimated
 ``A`` is ``>= 1``, each eigenvalue ``lambda`` with ``|lambda| >= 1`` is moved
@@ -48,6 +58,10 @@ scale the channels first (comparable variances across channels): any
 constant offset in ``y`` that the inputs do not explain is identified as a
 mode at ``lambda = 1`` and takes one of the ``order`` states. Float64 only.
 
+Under ``vmap`` the LAPACK calls are chained one after another
+(`jbc._lapack.after`): concurrent batched LAPACK calls deadlock XLA's CPU
+runtime.
+
 Cost: one QR of a ``[T - 2 i + 1, 2 i (m + p)]`` matrix dominates (for
 ``T = 4000, m = 12, p = 8, i = 20``: ``[3961, 800]``); then SVDs of
 ``(m + p) i``-sized blocks.
@@ -62,6 +76,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jbc._lapack import after
 from jbc._validation import is_concrete
 from jbc.models.linear import LinearStateSpace, kalman_gain
 
@@ -176,7 +191,7 @@ def _spectral_radius(A: jax.Array) -> jax.Array:
 
 def _stabilized_a(A: jax.Array, rho: jax.Array) -> jax.Array:
     """``A`` with every eigenvalue of modulus ``>= 1`` moved to modulus ``min(1/|l|, 0.999)``."""
-    lam, V = jnp.linalg.eig(A)
+    lam, V = jnp.linalg.eig(after(A, rho))
     mag = jnp.abs(lam)
     target = jnp.minimum(1.0 / jnp.maximum(mag, 1e-300), STABLE_RADIUS)
     delta = jnp.where(mag >= 1.0, lam * (target / jnp.maximum(mag, 1e-300) - 1.0), 0.0)
@@ -208,20 +223,17 @@ def _n4sid(u, y, *, order, block_rows, stabilize):
     # O_i = Y_f /_{U_f} W_p (U_f = rows [0, a2), W_p = [a2, a4), Y_f = [a4, N))
     M_i = L[a4:, a2:a4] @ jnp.linalg.pinv(L[a2:a4, a2:a4], rtol=PINV_RTOL)
     O_i = M_i @ L[a2:a4, :]  # [p i, N]
-    # O_{i-1} = Y_f^- /_{U_f^-} W_p^+ (U_f^- = [0, a1), W_p^+ = [a1, a5), Y_f^- = [a5, N))
-    M_im1 = L[a5:, a1:a5] @ jnp.linalg.pinv(L[a1:a5, a1:a5], rtol=PINV_RTOL)
-    O_im1 = M_im1 @ L[a1:a5, :]  # [p (i-1), N]
 
     # O_i Pi_{U_f-perp}: drop the Q columns that span U_f
     U_svd, sv, _ = jnp.linalg.svd(O_i[:, a2:a4], full_matrices=False)
     sqrt_s = jnp.sqrt(sv[:n])
-    Gamma = U_svd[:, :n] * sqrt_s[None, :]  # [p i, n]
-    X_i = (U_svd[:, :n].T @ O_i) / sqrt_s[:, None]  # Gamma^+ O_i, [n, N]
-    X_ip = jnp.linalg.pinv(Gamma[:p * (i - 1)]) @ O_im1  # [n, N]
-    U_ii, Y_ii = L[a1:a2, :], L[a4:a5, :]
-
-    lhs = jnp.concatenate([X_ip, Y_ii], axis=0)  # [n + p, N]
-    rhs = jnp.concatenate([X_i, U_ii], axis=0)  # [n + m, N]
+    # the state sequence in time, Gamma_i^+ O_i with O_i = M_i W_p: column t is the state at step t + i
+    X = ((U_svd[:, :n].T / sqrt_s[:, None]) @ M_i) @ HT[:j, a2:a4].T  # [n, j]
+    # [x_{k+1}; y_k] against [x_k; u_k], k = i .. i + j - 2, scaled so that products are covariances
+    scale = 1.0 / jnp.sqrt(j - 1.0)
+    lhs = jnp.concatenate([X[:, 1:], HT[:j - 1, a4:a5].T], axis=0) * scale  # [n + p, j - 1]
+    rhs = jnp.concatenate([X[:, :-1], HT[:j - 1, a1:a2].T], axis=0) * scale  # [n + m, j - 1]
+    X_next, X_now, U_now, Y_now = lhs[:n], rhs[:n], rhs[n:], lhs[n:]
     theta = jnp.linalg.lstsq(rhs.T, lhs.T)[0].T  # [[A, B], [C, D]]
     A, B, C, D = theta[:n, :n], theta[:n, n:], theta[n:, :n], theta[n:, n:]
     rho_before = _spectral_radius(A)
@@ -229,20 +241,21 @@ def _n4sid(u, y, *, order, block_rows, stabilize):
     if stabilize:
         stabilized = rho_before >= 1.0
         A_s = _stabilized_a(A, rho_before)
-        B_s = jnp.linalg.lstsq(U_ii.T, (X_ip - A_s @ X_i).T)[0].T
+        B_s = jnp.linalg.lstsq(after(U_now.T, A_s), (X_next - A_s @ X_now).T)[0].T
         A, B = jnp.where(stabilized, A_s, A), jnp.where(stabilized, B_s, B)
+    A = after(A, rho_before)  # the Kalman gain's LAPACK calls wait for the eigenvalues (`jbc._lapack`)
 
     resid = lhs - jnp.block([[A, B], [C, D]]) @ rhs
-    cov = resid @ resid.T  # [n + p, n + p], already divided by j through L
+    cov = resid @ resid.T  # [n + p, n + p], already divided by j - 1 through the scale
     cov = 0.5 * (cov + cov.T)
     Q, S, R = cov[:n, :n], cov[:n, n:], cov[n:, n:]
     # lift Q and R by a tiny fraction of the signal variances: the Riccati equation stays well posed
     eps = jnp.finfo(L.dtype).tiny
-    q_reg = COV_REG * jnp.sum(X_i * X_i) / n + eps
-    r_reg = COV_REG * jnp.sum(Y_ii * Y_ii) / p + eps
+    q_reg = COV_REG * jnp.sum(X_now * X_now) / n + eps
+    r_reg = COV_REG * jnp.sum(Y_now * Y_now) / p + eps
     K, _ = kalman_gain(A, C, Q + q_reg * jnp.eye(n, dtype=L.dtype), R + r_reg * jnp.eye(p, dtype=L.dtype), S)
 
     model = LinearStateSpace(A=A, B=B, C=C, D=D, K=K)
     info = N4sidInfo(singular_values=sv, spectral_radius_before=rho_before,
-                     spectral_radius=_spectral_radius(A), stabilized=stabilized, Q=Q, R=R, S=S)
+                     spectral_radius=_spectral_radius(after(A, K)), stabilized=stabilized, Q=Q, R=R, S=S)
     return model, info

@@ -101,3 +101,36 @@ def interval_range(start_s: float, step_s: float, n: int, start, stop, *,
         raise ValueError(f"{what}: no samples in ({start!r}, {stop!r}]; the data covers the intervals "
                          f"ending {first} to {last} (local standard time)")
     return i0, i1
+
+
+class UniformTimeAxis:
+    """Time-axis methods shared by `jbc.signals.Trajectory` and `jbc.sims.weather.Weather`.
+
+    The class provides ``start_s``, ``step_s``, ``utc_offset_h``, ``n_steps``
+    and ``isel(start, stop)``; this mixin adds the stamps and date slicing.
+    """
+
+    def times_s(self) -> np.ndarray:
+        """UTC POSIX seconds of every sample, float64 ``[T]``."""
+        return self.start_s + self.step_s * np.arange(self.n_steps, dtype=np.float64)
+
+    def datetimes(self) -> np.ndarray:
+        """Local standard time of every sample, ``datetime64[s]`` ``[T]``."""
+        return to_datetime64(self.times_s(), self.utc_offset_h)
+
+    @property
+    def end_s(self) -> float:
+        """Stamp of the last sample."""
+        return self.start_s + (self.n_steps - 1) * self.step_s
+
+    def between(self, start, stop):
+        """Samples with stamps in ``(start, stop]``: the intervals that lie inside.
+
+        ``start``/``stop`` are UTC POSIX seconds or local-time strings
+        (``"02-01"``, ``"2017-02-01 06:00"``; see `parse_local_time`), a date
+        without a year taking the year of the first sample. So
+        ``between("02-01", "04-01")`` is February and March.
+        """
+        i0, i1 = interval_range(self.start_s, self.step_s, self.n_steps, start, stop,
+                                utc_offset_h=self.utc_offset_h, what=f"{type(self).__name__}.between")
+        return self.isel(i0, i1)

@@ -114,7 +114,7 @@ def check_controls(u_c, *, name: str = "u_c", tank_rule: bool = True) -> None:
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
-class Trajectory:
+class Trajectory(calendar.UniformTimeAxis):
     """Named channels ``values [T, n]`` on a uniform time grid.
 
     Attributes:
@@ -186,19 +186,6 @@ class Trajectory:
     def n_steps(self) -> int:
         return int(np.shape(self.values)[-2])
 
-    def times_s(self) -> np.ndarray:
-        """UTC POSIX seconds of every sample, float64 ``[T]``."""
-        return self.start_s + self.step_s * np.arange(self.n_steps, dtype=np.float64)
-
-    def datetimes(self) -> np.ndarray:
-        """Local standard time of every sample, ``datetime64[s]`` ``[T]``."""
-        return calendar.to_datetime64(self.times_s(), self.utc_offset_h)
-
-    @property
-    def end_s(self) -> float:
-        """Stamp of the last sample."""
-        return self.start_s + (self.n_steps - 1) * self.step_s
-
     # -- access ------------------------------------------------------------
     def index(self, name: str) -> int:
         """Column of channel ``name``; ``ValueError`` listing those present."""
@@ -237,12 +224,6 @@ class Trajectory:
         """Samples ``start:stop`` of the time axis."""
         i0, i1, _ = slice(start, stop).indices(self.n_steps)
         return dataclasses.replace(self, values=self.values[..., i0:i1, :], start_s=self.start_s + i0 * self.step_s)
-
-    def between(self, start: str | float, stop: str | float) -> "Trajectory":
-        """Samples stamped in ``(start, stop]`` (POSIX seconds or local dates, as `Weather.between`)."""
-        i0, i1 = calendar.interval_range(self.start_s, self.step_s, self.n_steps, start, stop,
-                                         utc_offset_h=self.utc_offset_h, what="Trajectory.between")
-        return self.isel(i0, i1)
 
     # -- files ---------------------------------------------------------------
     def to_hdf5(self, target: str | Path | h5py.Group, name: str = "trajectory",

@@ -68,7 +68,7 @@ BARCELONA = Location(41.28, 2.07, 6.0, utc_offset_h=1.0, name="Barcelona El Prat
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
-class Weather:
+class Weather(calendar.UniformTimeAxis):
     """Outdoor conditions, each series ``[T]`` on one uniform grid.
 
     Attributes:
@@ -97,13 +97,10 @@ class Weather:
     def n_steps(self) -> int:
         return int(np.shape(self.t_out)[-1])
 
-    def times_s(self) -> np.ndarray:
-        """UTC POSIX seconds of every sample, float64 ``[T]``."""
-        return self.start_s + self.step_s * np.arange(self.n_steps, dtype=np.float64)
-
-    def datetimes(self) -> np.ndarray:
-        """Local standard time of every sample, ``datetime64[s]`` ``[T]``."""
-        return calendar.to_datetime64(self.times_s(), self.location.utc_offset_h)
+    @property
+    def utc_offset_h(self) -> float:
+        """The location's offset of local standard time from UTC (h)."""
+        return self.location.utc_offset_h
 
     def series(self) -> dict[str, jax.Array]:
         """The known series by name (``wind`` left out when ``None``)."""
@@ -152,18 +149,6 @@ class Weather:
         arrays = {k: v[idx] for k, v in self.series().items()}
         first = idx.start or 0
         return dataclasses.replace(self, **arrays, start_s=self.start_s + first * self.step_s)
-
-    def between(self, start: str | float, stop: str | float) -> "Weather":
-        """Samples with stamps in ``(start, stop]``: the intervals that lie inside.
-
-        ``start``/``stop`` are UTC POSIX seconds or local-time strings
-        (``"02-01"``, ``"2017-02-01 06:00"``; see `jbc.calendar.parse_local_time`),
-        a date without a year taking the year of the first sample. So
-        ``between("02-01", "04-01")`` is February and March.
-        """
-        i0, i1 = calendar.interval_range(self.start_s, self.step_s, self.n_steps, start, stop,
-                                         utc_offset_h=self.location.utc_offset_h, what="Weather.between")
-        return self.isel(i0, i1)
 
     def resample(self, step_s: float) -> "Weather":
         """The same weather on a finer or coarser grid; see `resample`."""

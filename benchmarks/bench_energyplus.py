@@ -89,12 +89,9 @@ def build_case(params, weather, start: str, days: int) -> Case:
 
 def warm_state(params, case: Case):
     """The JAX state after `WARMUP_DAYS` of the case's first day under its first controls."""
-    import jax.numpy as jnp
-
     from jbc.sims import plant
 
-    day = case.drivers.isel(0, BLOCKS_PER_DAY * plant.SUBSTEPS)
-    warm = jax.tree_util.tree_map(lambda x: jnp.concatenate([x] * WARMUP_DAYS), day)
+    warm = case.drivers.isel(0, BLOCKS_PER_DAY * plant.SUBSTEPS).tile(WARMUP_DAYS)
     u = np.repeat(case.u[:1], BLOCKS_PER_DAY * WARMUP_DAYS, axis=0)
     state, _ = plant.simulate_chunked(params, plant.initial_state(params), u, warm)
     return state

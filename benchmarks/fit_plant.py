@@ -129,7 +129,7 @@ def run_data(run: Run, base: P.PlantParams, weather) -> dict:
     e0 = dataclasses.replace(base.envelope, f_shade=jnp.zeros_like(base.envelope.f_shade))
     q_win = d_full.q_solar_w - plant.make_drivers(base.replace(envelope=e0), w).q_solar_w
     main_d = d_full.isel(480, 480 + 5 * k)
-    warm_d = jax.tree_util.tree_map(lambda x: jnp.concatenate([x] * 7), d_full.isel(480, 960))
+    warm_d = d_full.isel(480, 960).tile(7)
     t_src = source_temperature_from_cop(run.q_hp_w, run.p_hp_w, run.t_return, run.running, base.heat_pump)
     ok = np.isfinite(t_src)
     src_day = np.array([np.nanmean(t_src[i:i + 96]) if ok[i:i + 96].any() else np.nan for i in range(0, k, 96)])

@@ -85,9 +85,12 @@ def test_make_drivers_shapes_and_time_axis(params, drivers):
     assert np.all(np.asarray(drivers.q_int_rad_w) <= np.asarray(drivers.q_int_w))
 
 
-def test_drivers_isel_and_at(drivers):
+def test_drivers_isel_tile_and_at(drivers):
     sub = drivers.isel(10, 20)
     assert sub.n_steps == 10 and sub.start_s == drivers.start_s + 10 * 180.0
+    tiled = sub.tile(3)
+    assert tiled.n_steps == 30 and tiled.start_s == sub.start_s
+    np.testing.assert_array_equal(tiled.q_solar_w, np.concatenate([sub.q_solar_w] * 3))
     one = drivers.at(3)
     assert one.q_solar_w.shape == (8,) and one.start_s == drivers.start_s
 

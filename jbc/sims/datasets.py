@@ -192,8 +192,7 @@ def _generate_jax(params, u, w, t0, warmup_days, progress, piece_days, chunk) ->
             if b0 == 0 and warmup_days:
                 day = d if n_run >= BLOCKS_PER_DAY and _covers(w, t0, BLOCKS_PER_DAY) else \
                     _drivers(params, w, t0, BLOCKS_PER_DAY)
-                first = day.isel(0, SUBSTEPS * BLOCKS_PER_DAY)
-                d_warm = jax.tree_util.tree_map(lambda x: jnp.concatenate([x] * warmup_days), first)
+                d_warm = day.isel(0, SUBSTEPS * BLOCKS_PER_DAY).tile(warmup_days)
                 state, _ = simulate_chunked(params, state, np.repeat(u[:1], n_warm, axis=0), d_warm,
                                             chunk_blocks=chunk, callback=callback(0))
             u_run = np.concatenate([u[b0:b0 + n], np.repeat(u[b0 + n - 1:b0 + n], n_run - n, axis=0)])

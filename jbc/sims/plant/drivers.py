@@ -89,6 +89,10 @@ class Drivers:
                   if not f.metadata.get("static")}
         return dataclasses.replace(self, **arrays, start_s=self.start_s + i0 * self.step_s)
 
+    def tile(self, n: int) -> "Drivers":
+        """The steps repeated ``n`` times end to end (same ``start_s``): EnergyPlus-style warm-up days."""
+        return jax.tree_util.tree_map(lambda x: jnp.concatenate([x] * n), self)
+
     def at(self, i) -> "Drivers":
         """One step (leaves without the time axis), as `jbc.sims.plant.step` takes it."""
         return jax.tree_util.tree_map(lambda x: x[i], self)

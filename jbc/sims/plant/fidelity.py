@@ -15,13 +15,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jbc import calendar, signals
 from jbc.sims.plant.core import initial_state, simulate_chunked
-from jbc.sims.plant.drivers import CONTROL_STEP_S, SUBSTEPS, Drivers, make_drivers
+from jbc.sims.plant.drivers import CONTROL_STEP_S, SUBSTEPS, make_drivers
 from jbc.sims.plant.outputs import PLANT_CHANNELS, PLANT_UNITS
 from jbc.sims.plant.params import PlantParams
 
@@ -75,10 +73,6 @@ def load_trace(path) -> Trace:
                  last=times[-1])
 
 
-def _repeat(d: Drivers, n: int) -> Drivers:
-    return jax.tree_util.tree_map(lambda x: jnp.concatenate([x] * n), d)
-
-
 def run_open_loop(params: PlantParams, u_c, weather, start_s: float, *, warmup_days: int = 7,
                   simulate_fn=simulate_chunked):
     """Controls ``u_c [K, 9]`` from ``start_s`` after an EnergyPlus-style warm-up; the 15-minute trajectory.
@@ -102,7 +96,7 @@ def run_open_loop(params: PlantParams, u_c, weather, start_s: float, *, warmup_d
         raise ValueError(f"run_open_loop: the weather covers {drivers.n_steps} plant steps of the "
                          f"{SUBSTEPS * k} the controls need")
     drivers = drivers.isel(0, SUBSTEPS * k)
-    warm = _repeat(drivers.isel(0, min(STEPS_PER_DAY, drivers.n_steps)), warmup_days)
+    warm = drivers.isel(0, min(STEPS_PER_DAY, drivers.n_steps)).tile(warmup_days)
     n_warm = warm.n_steps // SUBSTEPS
     state, _ = simulate_fn(params, initial_state(params), np.repeat(u_c[:1], n_warm, axis=0), warm)
     _, traj = simulate_fn(params, state, u_c, drivers)

@@ -9,7 +9,8 @@ from jbc.eval.kpi import COMFORT_BAND_C
 from jbc.signals import Trajectory
 
 
-def _pyplot():
+def pyplot():
+    """``matplotlib.pyplot`` on the Agg backend (files only, no display), imported on first use."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -62,7 +63,7 @@ def plot_closed_loop(traj: Trajectory, path, *, title: str = "", supply_channel:
     band), heat-pump supply setpoint and water with the outdoor temperature,
     and hourly electric demand, thermal power and PV.
     """
-    plt = _pyplot()
+    plt = pyplot()
     per_hour = max(1, int(round(3600 / traj.step_s)))
     zoom = min(traj.n_steps, int(round(zoom_days * 86400 / traj.step_s)))
     fig, axes = plt.subplots(3, 2, figsize=(15, 9), sharex="col", sharey="row",

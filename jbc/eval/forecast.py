@@ -122,10 +122,9 @@ def format_forecast_table(results: dict, window: str, *, title: str | None = Non
 
 def plot_error_distributions(results: dict, path, *, window: str = "one day", title: str = "") -> None:
     """Histograms of temperature errors (and power errors) per model for one window length."""
-    import matplotlib
+    from jbc.eval.figures import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     for name, r in results.items():

@@ -50,10 +50,9 @@ def format_comparison_table(rows: dict, *, title: str = "") -> str:
 
 def plot_comparison(jax_traj, ep_traj, path, *, title: str = "") -> None:
     """Both plants on one figure: zone temperatures (apartment 1 and 4), supply temperature, thermal power."""
-    import matplotlib
+    from jbc.eval.figures import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     t = jax_traj.datetimes()
     fig, ax = plt.subplots(4, 1, figsize=(12, 10), sharex=True)

@@ -80,10 +80,9 @@ def format_monthly_summary(rows: list[MonthSummary], title: str | None = None) -
 
 def plot_weather(weather: Weather, rows: list[MonthSummary], path, *, title: str = "") -> None:
     """A PNG: daily temperature band, daily irradiation, monthly PV yield."""
-    import matplotlib
+    from jbc.eval.figures import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     per_day = int(round(86400 / weather.step_s))
     n = weather.n_steps - weather.n_steps % per_day

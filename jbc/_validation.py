@@ -11,6 +11,18 @@ def is_concrete(*trees) -> bool:
     return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(trees))
 
 
+def check_int(name: str, value, lo: int, hi: int | None = None, *, where: str = "") -> int:
+    """``value`` as an ``int`` (bools refused) in ``[lo, hi]`` (``hi=None``: no upper bound), or ``ValueError``.
+
+    The message names ``where: name`` (or ``name`` alone without ``where``).
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo or \
+            (hi is not None and value > hi):
+        span = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+        raise ValueError(f"{where + ': ' if where else ''}{name}: expected an int {span}, got {value!r}")
+    return int(value)
+
+
 def check_range(owner: str, name: str, value, lo: float, hi: float, *, lo_open: bool = False,
                 hi_open: bool = False) -> None:
     """Raise ``ValueError`` naming ``owner.name`` unless every element is finite and in range.

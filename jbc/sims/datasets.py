@@ -42,6 +42,7 @@ from tqdm.auto import tqdm
 
 from jbc import calendar, signals
 from jbc._hdf5 import atomic_write, open_checked
+from jbc._validation import check_int
 from jbc.signals import Trajectory
 from jbc.sims import excitation
 from jbc.sims.energyplus.plant import EnergyPlusPlant
@@ -149,9 +150,9 @@ def generate(u_c, weather, start, *, plant="jax", params: PlantParams | None = N
         off = float(w.location.utc_offset_h)
         raise ValueError(f"start: {calendar.to_datetime64(t0, off)} is not on the 3-minute plant grid of the weather "
                          f"(steps end at {calendar.to_datetime64(origin, off)} + n 180 s)")
-    warm = _static_int(warmup_days, "warmup_days", 0)
-    _static_int(piece_days, "piece_days", 1)
-    _static_int(chunk_blocks, "chunk_blocks", 1)
+    warm = check_int("warmup_days", warmup_days, 0)
+    check_int("piece_days", piece_days, 1)
+    check_int("chunk_blocks", chunk_blocks, 1)
     if isinstance(plant, EnergyPlusPlant):
         if params is not None:
             raise ValueError("params: the EnergyPlus plant takes its parameters from its model; pass params "
@@ -278,7 +279,7 @@ def lssnl_training_set(points: int, seed: int, *, weather=None, start="02-01", p
     Returns:
       `Dataset` of ``points`` samples.
     """
-    n = _static_int(points, "points", 2)
+    n = check_int("points", points, 2)
     opts = {**LSSNL_EXCITATION, **dict(excitation_options or {})}
     u = excitation.multisine(excitation_key(seed, "lssnl_training"), n, **opts)
     return _build("lssnl_training", u, seed, _seed(seed), weather, start, plant, params, warmup_days,
@@ -301,7 +302,7 @@ def neural_training_set(years: int = 7, seed: int = 0, *, weather=None, start="0
         (`jbc.sims.excitation.piecewise_constant`).
       plant, params, warmup_days, progress: as `generate`.
     """
-    y = _static_int(years, "years", 1)
+    y = check_int("years", years, 1)
     hold = tuple(int(h) for h in hold_blocks)
     t0, t1, _ = _span(start, stop, weather, years=y)
     n = _n_blocks(t0, t1)
@@ -419,16 +420,8 @@ def load_dataset(path) -> Dataset:
 # -- checks and helpers ---------------------------------------------------------------------------------------
 
 
-def _static_int(value, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name}: expected an int >= {minimum}, got {value!r}")
-    return int(value)
-
-
 def _seed(seed) -> int:
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**31:
-        raise ValueError(f"seed: expected an int in [0, 2**31), got {seed!r}")
-    return int(seed)
+    return check_int("seed", seed, 0, 2**31 - 1)
 
 
 def _checked_controls(u_c) -> np.ndarray:

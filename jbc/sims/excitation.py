@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc import signals
-from jbc._validation import is_concrete
+from jbc._validation import check_int, is_concrete
 from jbc.control.admissible import AdmissibleSet
 
 __all__ = [
@@ -94,40 +94,24 @@ def piecewise_constant(key: jax.Array, n_blocks: int, *, hold_blocks: tuple[int,
       low, high: per-channel bounds ``[9]`` within the admissible ranges
         (default: the ranges).
     """
-    h0, h1 = int(hold_blocks[0]), int(hold_blocks[1])
-    if not 1 <= h0 <= h1:
-        raise ValueError(f"hold_blocks: expected 1 <= shortest <= longest, got {hold_blocks}")
-    lo_r, hi_r = control_bounds()
-    lo = lo_r if low is None else jnp.asarray(low, lo_r.dtype)
-    hi = hi_r if high is None else jnp.asarray(high, hi_r.dtype)
-    return _piecewise_constant(key, lo, hi, n_blocks=int(n_blocks), h0=h0, h1=h1)
+    h0, h1 = _pair(hold_blocks, "hold_blocks", minimum=1, integer=True)
+    lo, hi = _channel_bounds(low, high)
+    return _piecewise_constant(key, lo, hi, n_blocks=check_int("n_blocks", n_blocks, 1), h0=h0, h1=h1)
 
 
 @functools.partial(jax.jit, static_argnames=("n_blocks", "h0", "h1"))
 def _piecewise_constant(key, lo, hi, *, n_blocks: int, h0: int, h1: int) -> jax.Array:
-    lo_r = control_bounds()[0]
     n_seg = n_blocks // h0 + 1
     k_len, k_val = jax.random.split(key)
-    lengths = jax.random.randint(k_len, (n_seg, len(signals.CONTROLS)), h0, h1 + 1)
+    lengths = jax.random.randint(k_len, (n_seg, _N), h0, h1 + 1)
     ends = jnp.cumsum(lengths, axis=0)  # [n_seg, 9], block where each segment ends
-    levels = lo + (hi - lo) * jax.random.uniform(k_val, (n_seg, len(signals.CONTROLS)), lo_r.dtype)
+    levels = jax.random.uniform(k_val, (n_seg, _N), lo.dtype)  # positions in [0, 1]
     t = jnp.arange(n_blocks)
     seg = jax.vmap(lambda e: jnp.searchsorted(e, t, side="right"), in_axes=1, out_axes=1)(ends)
-    u = jnp.take_along_axis(levels, seg, axis=0)
-    # tank levels are positions within [low, min(high, sp_hp - 5)], so they keep varying when sp_hp is low
-    frac = (u[:, _TANKS] - lo[_TANKS]) / (hi[_TANKS] - lo[_TANKS])
-    top = jnp.minimum(hi[_TANKS], u[:, _HP:_HP + 1] - signals.TANK_HP_MARGIN_K)
-    u = u.at[:, _TANKS].set(lo[_TANKS] + frac * jnp.maximum(top - lo[_TANKS], 0.0))
-    return AdmissibleSet().project(u)[0]
+    return positions_to_controls(jnp.take_along_axis(levels, seg, axis=0), lo, hi)
 
 
 # -- shared helpers -------------------------------------------------------------------------------------
-
-
-def _static_int(value, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name}: expected an int >= {minimum} (static), got {value!r}")
-    return int(value)
 
 
 def _pair(value, name: str, *, minimum: float, maximum: float = math.inf, integer: bool = False):
@@ -191,8 +175,8 @@ def multisine_lines(n_blocks: int, *, period_blocks: int | None = None, band=DEF
     the odd ones only (of which `multisine` then drops one per group at
     random).
     """
-    n = _static_int(n_blocks, "n_blocks", 2)
-    p = n if period_blocks is None else _static_int(period_blocks, "period_blocks", 2)
+    n = check_int("n_blocks", n_blocks, 2)
+    p = n if period_blocks is None else check_int("period_blocks", period_blocks, 2)
     f_lo, f_hi = _pair(band, "band", minimum=0.0, maximum=0.5)
     if f_lo <= 0.0:
         raise ValueError(f"band: expected 0 < f_lo <= f_hi <= 0.5 cycles per block, got {band!r}")
@@ -209,7 +193,7 @@ def multisine_lines(n_blocks: int, *, period_blocks: int | None = None, band=DEF
                          f"(resolution 1/{p} cycles per block) lies in {band!r}; lengthen period_blocks "
                          f"or widen the band")
     if n_lines is not None:
-        m = _static_int(n_lines, "n_lines", 1)
+        m = check_int("n_lines", n_lines, 1)
         if m > lines.size:
             raise ValueError(f"n_lines: {m} requested but the band holds only {lines.size} harmonics of the "
                              f"period {p} blocks; lower n_lines or lengthen period_blocks")
@@ -278,10 +262,10 @@ def multisine(key: jax.Array, n_blocks: int, *, period_blocks: int | None = None
       ``[n_blocks, 9]`` setpoints in `jbc.signals.CONTROLS` order (degC),
       admissible (`jbc.signals.check_controls`).
     """
-    n = _static_int(n_blocks, "n_blocks", 2)
-    p = n if period_blocks is None else _static_int(period_blocks, "period_blocks", 2)
+    n = check_int("n_blocks", n_blocks, 2)
+    p = n if period_blocks is None else check_int("period_blocks", period_blocks, 2)
     lines = multisine_lines(n, period_blocks=p, band=band, n_lines=n_lines, random_odd=random_odd)
-    iters = _static_int(crest_iterations, "crest_iterations", 0)
+    iters = check_int("crest_iterations", crest_iterations, 0)
     lo, hi = _channel_bounds(low, high)
     dtype = lo.dtype
     amp = _per_channel(amplitude, "amplitude", dtype)
@@ -294,7 +278,7 @@ def multisine(key: jax.Array, n_blocks: int, *, period_blocks: int | None = None
             raise ValueError(f"center: center +- amplitude / 2 must stay within [0, 1] of each range, got "
                              f"center {c} with amplitude {a}")
 
-    g = _static_int(odd_group, "odd_group", 2)
+    g = check_int("odd_group", odd_group, 2)
     return _multisine(key, mid, amp, lo, hi, n=n, p=p, lines=tuple(int(k) for k in lines),
                       random_odd=bool(random_odd), odd_group=g, iters=iters)
 
@@ -365,7 +349,7 @@ class ProfileSegments:
 def profile_segments(key: jax.Array, n_blocks: int, *, period_blocks=DEFAULT_PERIODS, cycles=(1, 4),
                      amplitude=(0.2, 0.9)) -> ProfileSegments:
     """Draw the segments of `test_profile` (same key, same draws); see there for the arguments."""
-    n = _static_int(n_blocks, "n_blocks", 1)
+    n = check_int("n_blocks", n_blocks, 1)
     p0, p1 = _pair(period_blocks, "period_blocks", minimum=2.0)
     c0, c1 = _pair(cycles, "cycles", minimum=1, integer=True)
     a0, a1 = _pair(amplitude, "amplitude", minimum=0.0, maximum=1.0)
@@ -405,7 +389,7 @@ def waveform(kind: jax.Array, theta: jax.Array) -> jax.Array:
 
 def render_profile(segments: ProfileSegments, n_blocks: int, *, low=None, high=None) -> jax.Array:
     """Setpoints ``[n_blocks, 9]`` of drawn `ProfileSegments` (blocks past the last segment repeat it)."""
-    n = _static_int(n_blocks, "n_blocks", 1)
+    n = check_int("n_blocks", n_blocks, 1)
     lo, hi = _channel_bounds(low, high)
     return _render_profile(segments, lo, hi, n=n)
 

@@ -69,6 +69,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc import calendar
+from jbc._validation import check_int
 from jbc.sims.solar import erbs, extraterrestrial_normal, relative_airmass, solar_position
 from jbc.sims.weather.core import BARCELONA, Location, Weather
 
@@ -531,12 +532,6 @@ class SyntheticGrid:
     q: int = field(metadata=dict(static=True))
 
 
-def _check_int(name, v, lo, hi, where="synthetic_weather"):
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
-        raise ValueError(f"{where}: {name}: expected an int in [{lo}, {hi}], got {v!r}")
-    return int(v)
-
-
 def _check_step(step_s, where="synthetic_weather") -> float:
     try:
         s = float(step_s)
@@ -558,8 +553,8 @@ def synthetic_grid(location: Location = BARCELONA, years: int = 1, *, start_year
     (JAX casts them to its default dtype). Raises ``ValueError`` naming a
     bad ``years``, ``start_year`` or ``step_s``.
     """
-    years = _check_int("years", years, 1, 200, "synthetic_grid")
-    start_year = _check_int("start_year", start_year, 1900, 2200, "synthetic_grid")
+    years = check_int("years", years, 1, 200, where="synthetic_grid")
+    start_year = check_int("start_year", start_year, 1900, 2200, where="synthetic_grid")
     step_s = _check_step(step_s, "synthetic_grid")
     off = location.utc_offset_h
     first = np.datetime64(f"{start_year:04d}-01-01", "D")
@@ -747,10 +742,10 @@ def synthetic_weather(location: str = "barcelona", seed=0, years: int = 1, *, st
         raise ValueError(f"synthetic_weather: location: expected the name of a calibrated climate, one of "
                          f"{sorted(CLIMATES)}; got {location!r}")
     if not _is_key(seed):
-        _check_int("seed", seed, 0, 2**32 - 1)  # without x64, jax.random.key keeps 32 bits
-    n_candidates = _check_int("n_candidates", n_candidates, 1, 64)
-    years = _check_int("years", years, 1, 200)
-    start_year = _check_int("start_year", start_year, 1900, 2200)
+        check_int("seed", seed, 0, 2**32 - 1, where="synthetic_weather")  # without x64, jax.random.key keeps 32 bits
+    n_candidates = check_int("n_candidates", n_candidates, 1, 64, where="synthetic_weather")
+    years = check_int("years", years, 1, 200, where="synthetic_weather")
+    start_year = check_int("start_year", start_year, 1900, 2200, where="synthetic_weather")
     step_s = _check_step(step_s)
     site, default = CLIMATES[location.strip().lower()]
     grid = synthetic_grid(site, years, start_year=start_year, step_s=step_s)

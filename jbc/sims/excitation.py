@@ -107,8 +107,13 @@ def _piecewise_constant(key, lo, hi, *, n_blocks: int, h0: int, h1: int) -> jax.
     ends = jnp.cumsum(lengths, axis=0)  # [n_seg, 9], block where each segment ends
     levels = jax.random.uniform(k_val, (n_seg, _N), lo.dtype)  # positions in [0, 1]
     t = jnp.arange(n_blocks)
-    seg = jax.vmap(lambda e: jnp.searchsorted(e, t, side="right"), in_axes=1, out_axes=1)(ends)
+    seg = _segment_at(ends, t)
     return positions_to_controls(jnp.take_along_axis(levels, seg, axis=0), lo, hi)
+
+
+def _segment_at(ends: jax.Array, t: jax.Array) -> jax.Array:
+    """Per channel, the segment holding each block: ``ends [S, 9]`` (exclusive) and ``t [K]`` give ``[K, 9]``."""
+    return jax.vmap(lambda e: jnp.searchsorted(e, t, side="right"), in_axes=1, out_axes=1)(ends)
 
 
 # -- shared helpers -------------------------------------------------------------------------------------
@@ -398,7 +403,7 @@ def render_profile(segments: ProfileSegments, n_blocks: int, *, low=None, high=N
 def _render_profile(segments: ProfileSegments, lo, hi, *, n: int) -> jax.Array:
     t = jnp.arange(n)
     ends = segments.start + segments.length
-    seg = jax.vmap(lambda e: jnp.searchsorted(e, t, side="right"), in_axes=1, out_axes=1)(ends)
+    seg = _segment_at(ends, t)
     seg = jnp.minimum(seg, ends.shape[0] - 1)
 
     def pick(a):

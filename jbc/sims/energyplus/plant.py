@@ -217,11 +217,9 @@ class EnergyPlusPlant:
         rows = [self.step(x) for x in tqdm(u, disable=not progress, unit="block", desc="EnergyPlus")]
         t0 = self.start_s
         self.close()
-        names = self.recorded_channels
-        unit = dict(zip(PLANT_CHANNELS, PLANT_UNITS))
-        cols = [PLANT_CHANNELS.index(c) for c in names]
-        return Trajectory(np.array(rows)[:, cols], names, tuple(unit[c] for c in names), t0 + CONTROL_STEP_S,
-                          CONTROL_STEP_S, self.utc_offset_h)
+        every = Trajectory(np.array(rows), PLANT_CHANNELS, PLANT_UNITS, t0 + CONTROL_STEP_S, CONTROL_STEP_S,
+                           self.utc_offset_h)
+        return every.select(self.recorded_channels)
 
     @property
     def recorded_channels(self) -> tuple[str, ...]:

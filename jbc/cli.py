@@ -42,6 +42,22 @@ def _cmd_weather(args) -> int:
     return 0
 
 
+def _simulation_weather(args, *, read_file: bool):
+    """``(weather, label)`` of ``jbc simulate``: seeded synthetic Barcelona, or the EPW (read, or as a path)."""
+    from jbc.sims.weather import read_epw, synthetic_weather
+
+    if args.weather == "synthetic":
+        return synthetic_weather("barcelona", seed=args.seed, years=1), f"synthetic Barcelona seed {args.seed}"
+    return (read_epw(args.weather) if read_file else Path(args.weather)), Path(args.weather).name
+
+
+def _whole_days(name: str, value: float, minimum: int) -> int:
+    """``value`` as whole days ``>= minimum``: the EnergyPlus plant runs whole days."""
+    if value != int(value) or value < minimum:
+        raise ValueError(f"{name}: the EnergyPlus plant runs whole days, got {value:g}")
+    return int(value)
+
+
 def _report_kpis(rows, extra, out: Path, title: str) -> int:
     """Print the KPI table, write it to ``out/kpis.md`` and say where the results are."""
     from jbc.eval.kpi import format_kpi_table
@@ -62,15 +78,11 @@ def _cmd_simulate(args) -> int:
     from jbc.eval.figures import plot_closed_loop
     from jbc.eval.kpi import control_kpis, kpis_as_dict
     from jbc.sims import plant
-    from jbc.sims.weather import read_epw, synthetic_weather
 
     names = list(RULE_BASED) if args.controller == "all" else [args.controller]
     if args.plant == "energyplus":
         return _simulate_energyplus(args, names)
-    if args.weather == "synthetic":
-        weather, label = synthetic_weather("barcelona", seed=args.seed, years=1), f"synthetic Barcelona seed {args.seed}"
-    else:
-        weather, label = read_epw(args.weather), Path(args.weather).name
+    weather, label = _simulation_weather(args, read_file=True)
     if args.days <= 0:
         raise ValueError(f"--days: expected a positive number of days, got {args.days}")
     year = calendar.year_of(weather.start_s, weather.location.utc_offset_h)
@@ -115,25 +127,19 @@ def _simulate_energyplus(args, names) -> int:
     from jbc.eval.figures import plot_closed_loop
     from jbc.eval.kpi import control_kpis, kpis_as_dict
     from jbc.sims.energyplus import EnergyPlusPlant
-    from jbc.sims.weather import synthetic_weather
 
     if args.idf is None:
         raise ValueError("--plant energyplus needs --idf PATH (the EnergyPlus model, 9.5 or 25.2 input)")
-    for name, v in (("--days", args.days), ("--warmup-days", args.warmup_days)):
-        if v != int(v) or v < 0 or (name == "--days" and v < 1):
-            raise ValueError(f"{name}: the EnergyPlus plant runs whole days, got {v:g}")
-    if args.weather == "synthetic":
-        weather, label = synthetic_weather("barcelona", seed=args.seed, years=1), f"synthetic Barcelona seed {args.seed}"
-    else:
-        weather, label = Path(args.weather), Path(args.weather).name  # EnergyPlus reads the file itself
+    days, warmup_days = _whole_days("--days", args.days, 1), _whole_days("--warmup-days", args.warmup_days, 0)
+    weather, label = _simulation_weather(args, read_file=False)  # EnergyPlus reads the file itself
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows, extra = {}, {}
     with EnergyPlusPlant(args.idf, mapping=args.mapping) as ep:
         for name in names:
             controller = RULE_BASED[name]
-            res = run_closed_loop_energyplus(controller, ep, weather, start=args.start, days=int(args.days),
-                                             warmup_days=int(args.warmup_days), progress=not args.quiet)
+            res = run_closed_loop_energyplus(controller, ep, weather, start=args.start, days=days,
+                                             warmup_days=warmup_days, progress=not args.quiet)
             kpis = control_kpis(res.trajectory)
             rows[controller.name] = kpis
             extra[controller.name] = {"projected": res.n_projected}
@@ -152,9 +158,8 @@ def _cmd_compare_plants(args) -> int:
     bad = [s for s in sets if s not in CONTROL_SETS]
     if bad or not sets:
         raise ValueError(f"--controls: expected a comma-separated subset of {','.join(CONTROL_SETS)}, got {args.controls!r}")
-    if args.days != int(args.days) or args.days < 1:
-        raise ValueError(f"--days: the EnergyPlus plant runs whole days, got {args.days:g}")
-    errors, _ = compare_plants(args.idf, args.weather, start=args.start, days=int(args.days), control_sets=sets,
+    errors, _ = compare_plants(args.idf, args.weather, start=args.start, days=_whole_days("--days", args.days, 1),
+                               control_sets=sets,
                                seed=args.seed, out=args.out, mapping=args.mapping, progress=not args.quiet)
     table = format_comparison_table(errors, title=f"JAX plant against EnergyPlus ({Path(args.idf).name}), "
                                                   f"{Path(args.weather).name}, {args.days:g} days from {args.start}, "

@@ -230,9 +230,8 @@ def run_closed_loop(controller, params, drivers, *, n_blocks: int, warmup_blocks
     rec = slice(warmup_blocks, warmup_blocks + n_blocks)
     values = np.asarray(values_rows)[rec]
     info = np.asarray(info_rows)[rec]
-    traj = _trajectory(values, info, t_first + (1 + warmup_blocks) * jplant.CONTROL_STEP_S, drivers.utc_offset_h)
-    status = info[:, INFO_CHANNELS.index("status")]
-    return ClosedLoopResult(traj, int(info[:, -1].sum()), int((status != Status.OK).sum()), carry[0], carry[1], wall)
+    return _result(values, info, t_first + (1 + warmup_blocks) * jplant.CONTROL_STEP_S, drivers.utc_offset_h,
+                   jplant.PLANT_CHANNELS, carry[0], carry[1], wall)
 
 
 def _python_act(controller, admissible, cstate, obs, forecast):
@@ -265,13 +264,20 @@ def _python_block(controller, admissible, params, drivers, table, carry, b, step
     return (pstate, cstate_new, values, t_obs + jplant.CONTROL_STEP_S), (values, row)
 
 
-def _trajectory(values, info, start_s, utc_offset_h, channels=jplant.PLANT_CHANNELS) -> Trajectory:
-    """Plant ``values`` (columns `PLANT_CHANNELS`, of which ``channels`` are kept) and ``info`` rows."""
+def _result(values, info, start_s, utc_offset_h, channels, plant_state, controller_state,
+            wall_s) -> ClosedLoopResult:
+    """The `ClosedLoopResult` of recorded rows.
+
+    ``values`` has the columns `PLANT_CHANNELS`, of which ``channels`` are kept; ``info`` has `RUN_CHANNELS`.
+    """
     units = dict(zip(jplant.PLANT_CHANNELS, jplant.PLANT_UNITS)) | RUN_UNITS
     cols = [jplant.PLANT_CHANNELS.index(c) for c in channels]
     names = tuple(channels) + RUN_CHANNELS
-    return Trajectory(jnp.asarray(np.concatenate([np.asarray(values)[:, cols], info], axis=1)), names,
+    traj = Trajectory(jnp.asarray(np.concatenate([np.asarray(values)[:, cols], info], axis=1)), names,
                       tuple(units[n] for n in names), start_s, jplant.CONTROL_STEP_S, utc_offset_h)
+    status = info[:, INFO_CHANNELS.index("status")]
+    return ClosedLoopResult(traj, int(info[:, -1].sum()), int((status != Status.OK).sum()), plant_state,
+                            controller_state, wall_s)
 
 
 def run_closed_loop_energyplus(controller, plant, weather, *, start: str, days: int, warmup_days: int = 0,
@@ -338,7 +344,5 @@ def run_closed_loop_energyplus(controller, plant, weather, *, start: str, days: 
     wall = time.perf_counter() - tic
     rec = slice(int(warmup_days) * 96, total)
     info = np.asarray(info_rows)[rec]
-    traj = _trajectory(np.asarray(values_rows)[rec], info, t_start + jplant.CONTROL_STEP_S, off,
-                       channels=plant.recorded_channels)
-    status = info[:, INFO_CHANNELS.index("status")]
-    return ClosedLoopResult(traj, int(info[:, -1].sum()), int((status != Status.OK).sum()), None, cstate, wall)
+    return _result(np.asarray(values_rows)[rec], info, t_start + jplant.CONTROL_STEP_S, off, plant.recorded_channels,
+                   None, cstate, wall)

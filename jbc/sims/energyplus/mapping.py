@@ -74,7 +74,7 @@ class Mapping:
         return out
 
 
-def _terms(name: str, spec: dict, where: str) -> list[tuple[str, Sensor]]:
+def _terms(name: str, spec: dict, where: str) -> list[Sensor]:
     if "terms" in spec:
         raw = spec["terms"]
     elif "variable" in spec:
@@ -90,7 +90,7 @@ def _terms(name: str, spec: dict, where: str) -> list[tuple[str, Sensor]]:
         sin_of = t.get("sin_of")
         if sin_of is not None and (len(sin_of) != 2 or not all(isinstance(s, str) for s in sin_of)):
             raise ValueError(f"{where}: channel {name!r}: 'sin_of' must be [variable, key]")
-        terms.append((spec.get("agg"), Sensor(t["variable"], t["key"], tuple(sin_of) if sin_of else None)))
+        terms.append(Sensor(t["variable"], t["key"], tuple(sin_of) if sin_of else None))
     return terms
 
 
@@ -119,7 +119,7 @@ def parse_mapping(data: dict, *, source: str = "<mapping>") -> Mapping:
         if agg not in AGGREGATIONS:
             raise ValueError(f"{source}: channel {name!r}: 'agg' must be one of {AGGREGATIONS}, got {agg!r}")
         idx = []
-        for _, s in _terms(name, spec, source):
+        for s in _terms(name, spec, source):
             if s not in sensors:
                 sensors.append(s)
             idx.append(sensors.index(s))

@@ -23,12 +23,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc import calendar
+from jbc.pytree import Struct
 from jbc._hdf5 import atomic_write, check_format, open_checked
 
 FORMAT = "jbc.trajectory"
 FORMAT_VERSION = 1
-#: ``sp_tank_i <= sp_hp - TANK_HP_MARGIN_K`` (the heat pump must be able to charge the tanks).
-TANK_HP_MARGIN_K = 5.0
 
 
 @dataclass(frozen=True)
@@ -85,36 +84,7 @@ def channel(name: str) -> Channel:
         raise ValueError(f"unknown channel {name!r}{hint} (known: {', '.join(CHANNELS)})") from None
 
 
-def check_controls(u_c, *, name: str = "u_c", tank_rule: bool = True) -> None:
-    """Check controls ``[..., 9]`` (order `CONTROLS`) against ranges and (unless not ``tank_rule``) the tank rule.
-
-    Plants accept any setpoints within the ranges; the tank rule belongs to
-    what controllers and excitations may send. Raises ``ValueError`` naming the channel, the first offending index and
-    the expected range. Host-side (not for jitted code).
-    """
-    u = np.asarray(u_c, dtype=np.float64)
-    if u.ndim < 1 or u.shape[-1] != len(CONTROLS):
-        raise ValueError(f"{name}: expected shape [..., {len(CONTROLS)}] in the order {CONTROLS}, got {u.shape}")
-    flat = u.reshape(-1, len(CONTROLS))
-    for j, ch in enumerate(CONTROLS):
-        c = CHANNELS[ch]
-        bad = ~np.isfinite(flat[:, j]) | (flat[:, j] < c.low) | (flat[:, j] > c.high)
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise ValueError(f"{name}: {ch} at index {i} is {flat[i, j]}; expected [{c.low}, {c.high}] {c.unit}")
-    hp = flat[:, CONTROLS.index("sp_hp")]
-    for k in range(1, 5 if tank_rule else 1):
-        tank = flat[:, CONTROLS.index(f"sp_tank_{k}")]
-        bad = tank > hp - TANK_HP_MARGIN_K + 1e-9
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise ValueError(f"{name}: sp_tank_{k} at index {i} is {tank[i]} but sp_hp is {hp[i]}; "
-                             f"expected sp_tank_{k} <= sp_hp - {TANK_HP_MARGIN_K:g}")
-
-
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class Trajectory(calendar.UniformTimeAxis):
+class Trajectory(Struct, calendar.UniformTimeAxis):
     """Named channels ``values [T, n]`` on a uniform time grid.
 
     Attributes:

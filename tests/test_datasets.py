@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jbc import calendar, signals
+from jbc import calendar, constraints, signals
 from jbc.sims import datasets as ds
 from jbc.sims import excitation as ex
 from jbc.sims.energyplus import EnergyPlusPlant, energyplus_available
@@ -75,7 +75,7 @@ def test_lssnl_training_set(lssnl, weather_calls):
     u = ex.multisine(ds.excitation_key(1, "lssnl_training"), BLOCKS, **ds.LSSNL_EXCITATION)
     assert meta["excitation_options"] == ds.LSSNL_EXCITATION
     np.testing.assert_array_equal(traj.array(signals.CONTROLS), u)
-    signals.check_controls(traj.array(signals.CONTROLS))
+    constraints.check_controls(traj.array(signals.CONTROLS))
     for name in signals.OUTPUTS:
         assert 10.0 < float(traj[name].min()) and float(traj[name].max()) < 35.0
     assert weather_calls[0] == dict(location="barcelona", seed=1, years=1, start_year=2017)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from jbc import signals
-from jbc.control.admissible import AdmissibleSet
+from jbc.constraints import AdmissibleSet
 from jbc.control.rule_based import RULE_BASED
 from jbc.control.runner import run_closed_loop_energyplus
 from jbc.eval.kpi import control_kpis

@@ -6,14 +6,14 @@ import jax
 import numpy as np
 import pytest
 
-from jbc import signals
+from jbc import constraints, signals
 from jbc.sims.excitation import piecewise_constant
 
 
 def test_piecewise_constant_is_admissible_and_holds():
     u = np.asarray(piecewise_constant(jax.random.key(3), 2000, hold_blocks=(4, 96)))
     assert u.shape == (2000, 9)
-    signals.check_controls(u)  # ranges and sp_tank_i <= sp_hp - 5
+    constraints.check_controls(u)  # ranges and sp_tank_i <= sp_hp - 5
     for j in range(9):
         changes = np.flatnonzero(np.diff(u[:, j]) != 0)
         holds = np.diff(changes)
@@ -64,7 +64,7 @@ def test_multisine_is_admissible_and_in_its_band(key):
     n = 960
     u = np.asarray(ex.multisine(key, n))
     assert u.shape == (n, 9)
-    signals.check_controls(u)
+    constraints.check_controls(u)
     lines = ex.multisine_lines(n)
     # default band: periods from 2 days (192 blocks) to 2 hours (8 blocks) on the grid 1/n
     assert lines[0] == 5 and lines[-1] == 120
@@ -110,7 +110,7 @@ def test_multisine_seeds_phases_jit_and_vmap(key):
 def test_multisine_random_odd_and_line_options(key):
     n = 960
     u = np.asarray(ex.multisine(key, n, random_odd=True))
-    signals.check_controls(u)
+    constraints.check_controls(u)
     odd = ex.multisine_lines(n, random_odd=True)
     assert np.all(odd % 2 == 1)
     mag = np.abs(_spectrum(u))
@@ -129,7 +129,7 @@ def test_multisine_random_odd_and_line_options(key):
     np.testing.assert_allclose(p[:240], p[240:480], atol=1e-12)
     plain = np.asarray(ex.multisine(key, n))
     flat = np.asarray(ex.multisine(key, n, crest_iterations=30))
-    signals.check_controls(flat)
+    constraints.check_controls(flat)
     X = _spectrum(flat)[ex.multisine_lines(n), 0]
     np.testing.assert_allclose(np.abs(X), np.abs(X).mean(), rtol=1e-9)
     crest = lambda x: np.abs(x - x.mean()).max() / x.std()  # noqa: E731
@@ -159,7 +159,7 @@ def test_profile_shapes_periods_and_admissibility(key):
     seg = ex.profile_segments(key, n)
     u = np.asarray(ex.test_profile(key, n))
     assert u.shape == (n, 9)
-    signals.check_controls(u)
+    constraints.check_controls(u)
     lo, hi = (np.asarray(b) for b in ex.control_bounds())
     kind, start, length, period = (np.asarray(getattr(seg, a)) for a in ("kind", "start", "length", "period_blocks"))
     phase, amp, center = (np.asarray(getattr(seg, a)) for a in ("phase", "amplitude", "center"))

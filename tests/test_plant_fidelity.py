@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from jbc.control.admissible import AdmissibleSet
+from jbc.constraints import AdmissibleSet
 from jbc.control.rule_based import RULE_BASED
 from jbc.control.runner import run_closed_loop
 from jbc.eval.kpi import control_kpis

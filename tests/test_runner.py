@@ -8,7 +8,7 @@ import pytest
 
 from jbc import signals
 from jbc.control import runner as runner_mod
-from jbc.control.admissible import SAFE_ACTION, AdmissibleSet
+from jbc.constraints import SAFE_ACTION, AdmissibleSet
 from jbc.control.protocol import Status, StepInfo
 from jbc.control.rule_based import RULE_BASED, open_loop_controls, rule_based
 from jbc.control.runner import run_closed_loop

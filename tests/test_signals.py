@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jbc import signals
+from jbc import constraints, signals
 from jbc.signals import Trajectory, concatenate, merge
 from tests.helpers import assert_allclose
 
@@ -36,16 +36,16 @@ def test_unknown_channel_suggests():
 
 def test_check_controls():
     ok = np.array([20.0] * 4 + [40.0] * 4 + [50.0])
-    signals.check_controls(ok)
-    signals.check_controls(np.stack([ok, ok]))
+    constraints.check_controls(ok)
+    constraints.check_controls(np.stack([ok, ok]))
     bad = ok.copy(); bad[0] = 18.0
     with pytest.raises(ValueError, match=r"sp_zone_1 at index 0 is 18.0; expected \[19.0, 25.0\]"):
-        signals.check_controls(bad)
+        constraints.check_controls(bad)
     bad = ok.copy(); bad[5] = 47.0
     with pytest.raises(ValueError, match="sp_tank_2 .* expected sp_tank_2 <= sp_hp - 5"):
-        signals.check_controls(bad)
+        constraints.check_controls(bad)
     with pytest.raises(ValueError, match=r"expected shape \[..., 9\]"):
-        signals.check_controls(ok[:8])
+        constraints.check_controls(ok[:8])
 
 
 def test_select_index_and_columns():

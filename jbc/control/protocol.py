@@ -23,6 +23,7 @@ from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
+from jbc.pytree import Struct
 
 
 class Status(enum.IntEnum):
@@ -33,9 +34,7 @@ class Status(enum.IntEnum):
     ERROR = 2  #: it raised; the runner applied the fallback action
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class StepInfo:
+class StepInfo(Struct):
     """Per-step information a controller reports.
 
     Attributes:
@@ -55,9 +54,7 @@ class StepInfo:
 INFO_CHANNELS = tuple(f.name for f in dataclasses.fields(StepInfo))
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class Observation:
+class Observation(Struct):
     """The plant's last 15-minute block: ``values [n]`` named by ``channels``.
 
     Attributes:
@@ -74,9 +71,7 @@ class Observation:
         return self.values[..., self.channels.index(name)]
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class Forecast:
+class Forecast(Struct):
     """Perfect forecasts over the next ``H`` blocks: ``values [H, m]``.
 
     Row 0 is the block the controller is deciding. Channels are the plant's

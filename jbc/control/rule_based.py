@@ -15,11 +15,10 @@ import jax
 import jax.numpy as jnp
 
 from jbc.control.protocol import Forecast, Observation, StepInfo
+from jbc.pytree import Struct
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class HeatingCurve:
+class HeatingCurve(Struct):
     """``sp_hp = clip(offset_c + slope * t_out, low_c, high_c)`` (degC)."""
 
     offset_c: jax.typing.ArrayLike = 55.0
@@ -31,9 +30,7 @@ class HeatingCurve:
         return jnp.clip(self.offset_c + self.slope * t_out, self.low_c, self.high_c)
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class RuleBased:
+class RuleBased(Struct):
     """A rule-based controller; pure JAX, so the closed loop can be jitted.
 
     As in the paper, nothing keeps ``sp_tank <= sp_hp - 5`` when the curve

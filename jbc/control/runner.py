@@ -31,7 +31,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from jbc._hdf5 import atomic_write, open_checked
-from jbc.control.admissible import SAFE_ACTION, AdmissibleSet
+from jbc.constraints import SAFE_ACTION, AdmissibleSet
 from jbc.control.protocol import INFO_CHANNELS, Forecast, Observation, Status, StepInfo
 from jbc.signals import Trajectory
 from jbc.sims import plant as jplant

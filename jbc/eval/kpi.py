@@ -22,13 +22,12 @@ import numpy as np
 from jbc import signals
 from jbc.eval.tables import format_table
 from jbc.signals import Trajectory
+from jbc.pytree import Struct
 
 COMFORT_BAND_C = (19.0, 24.0)
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class ControlKPIs:
+class ControlKPIs(Struct):
     """KPIs of one run (each a scalar array).
 
     Attributes:

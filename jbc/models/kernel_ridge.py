@@ -30,15 +30,14 @@ from jax.scipy.linalg import cho_factor, cho_solve
 
 from jbc._validation import check_range, is_concrete
 from jbc.models.scaling import Standardizer, fit_standardizer, identity_standardizer
+from jbc.pytree import Struct
 
 __all__ = ["KernelRidge", "fit_kernel_ridge", "predict", "predict_grad", "rbf_kernel"]
 
 _HIGHEST = jax.lax.Precision.HIGHEST  # no TF32/bf16 passes in the distance products
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class KernelRidge:
+class KernelRidge(Struct):
     """A fitted RBF kernel ridge regressor ``z = sum_i c_i exp(-gamma ||x_s - x_i||^2)``.
 
     Attributes:

@@ -22,15 +22,14 @@ import numpy as np
 from jax import lax
 
 from jbc._validation import is_concrete
+from jbc.pytree import Struct
 
 #: Doubling steps of `kalman_gain`: the error after k steps is of the order of
 #: rho(A - K C)^(2^k), so 40 steps converge for closed-loop spectral radii up to 1 - 1e-10.
 DOUBLING_STEPS = 40
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class LinearStateSpace:
+class LinearStateSpace(Struct):
     """``x_{k+1} = A x_k + B u_k + K e_k``, ``y_k = C x_k + D u_k + e_k``.
 
     Attributes:

@@ -32,15 +32,14 @@ from jbc.models import kernel_ridge as kr
 from jbc.models.linear import LinearStateSpace, filter_state, simulate
 from jbc.models.n4sid import N4sidInfo, n4sid
 from jbc.models.scaling import Standardizer, fit_standardizer
+from jbc.pytree import Struct
 
 MODEL_FORMAT = "jbc.lss_nl"
 MODEL_VERSION = 1
 N_U, N_Y = len(signals.MODEL_INPUTS), len(signals.OUTPUTS)
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class LssNl:
+class LssNl(Struct):
     """An LSS-NL predictor (a pytree of arrays).
 
     Attributes:

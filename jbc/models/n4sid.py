@@ -79,6 +79,7 @@ import numpy as np
 from jbc._lapack import after
 from jbc._validation import is_concrete
 from jbc.models.linear import LinearStateSpace, kalman_gain
+from jbc.pytree import Struct
 
 #: Relative cut-off of the pseudo-inverses of the past-data blocks of ``L``:
 #: noise-free data make them singular to rounding (~1e-14 relative).
@@ -89,9 +90,7 @@ COV_REG = 1e-9
 STABLE_RADIUS = 0.999
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class N4sidInfo:
+class N4sidInfo(Struct):
     """Diagnostics of one `n4sid` fit (a pytree: passes through `jit` and `vmap`).
 
     Attributes:

@@ -13,13 +13,12 @@ import jax
 import jax.numpy as jnp
 
 from jbc._validation import is_concrete
+from jbc.pytree import Struct
 
 __all__ = ["Standardizer", "fit_standardizer", "identity_standardizer"]
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class Standardizer:
+class Standardizer(Struct):
     """Per-feature affine map ``x_s = (x - mean) / scale``.
 
     Attributes:

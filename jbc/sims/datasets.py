@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from jbc import calendar, signals
+from jbc import calendar, constraints, signals
 from jbc._hdf5 import atomic_write, open_checked
 from jbc._validation import check_int
 from jbc.signals import Trajectory
@@ -429,7 +429,7 @@ def _checked_controls(u_c) -> np.ndarray:
     if u.ndim != 2 or u.shape[1] != len(signals.CONTROLS) or u.shape[0] < 1:
         raise ValueError(f"u_c: expected shape [K, {len(signals.CONTROLS)}] (K >= 1) in the order "
                          f"{signals.CONTROLS}, got {u.shape}")
-    signals.check_controls(u, name="u_c", tank_rule=False)  # the plants take any setpoints in range
+    constraints.check_controls(u, name="u_c", tank_rule=False)  # the plants take any setpoints in range
     return u
 
 

@@ -15,7 +15,7 @@ rule ``sp_tank_i <= sp_hp - 5``: each design draws a *position* in
 ``low + position (high - low)``, a tank setpoint a position within
 ``[low, min(high, sp_hp - 5)]``, so the rule holds by construction and the
 tanks stay excited whatever the heat-pump setpoint (the final projection on
-`jbc.control.admissible.AdmissibleSet` only removes rounding). Pure JAX,
+`jbc.constraints.AdmissibleSet.project` only removes rounding). Pure JAX,
 seeded by a `jax.random` key: jittable with the lengths and the design
 options static, vmappable over keys. Each function checks its options on
 the host, then runs one jitted program per static configuration (a plain
@@ -34,9 +34,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jbc import signals
+from jbc import constraints, signals
 from jbc._validation import check_int, is_concrete
-from jbc.control.admissible import AdmissibleSet
+from jbc.pytree import Struct
 
 __all__ = [
     "DEFAULT_BAND",
@@ -57,8 +57,8 @@ __all__ = [
     "waveform",
 ]
 
-_TANKS = jnp.asarray([signals.CONTROLS.index(f"sp_tank_{i}") for i in range(1, 5)])
-_HP = signals.CONTROLS.index("sp_hp")
+_TANKS = jnp.asarray(constraints.TANK_INDICES)
+_HP = constraints.HP_INDEX
 _N = len(signals.CONTROLS)
 
 #: Default `multisine` band, cycles per 15-minute block: periods from 2 days (192 blocks) to 2 hours (8 blocks).
@@ -72,9 +72,7 @@ WAVEFORMS = ("sine", "square", "triangle")
 
 def control_bounds(dtype=None) -> tuple[jax.Array, jax.Array]:
     """Lower and upper setpoint bounds ``[9]`` (degC)."""
-    lo = jnp.asarray([signals.CHANNELS[c].low for c in signals.CONTROLS], dtype)
-    hi = jnp.asarray([signals.CHANNELS[c].high for c in signals.CONTROLS], dtype)
-    return lo, hi
+    return constraints.AdmissibleSet().bounds(dtype)
 
 
 def piecewise_constant(key: jax.Array, n_blocks: int, *, hold_blocks: tuple[int, int] = (4, 96),
@@ -162,9 +160,9 @@ def positions_to_controls(pos: jax.Array, low=None, high=None) -> jax.Array:
     """
     lo, hi = _channel_bounds(low, high)
     u = lo + pos * (hi - lo)
-    top = jnp.minimum(hi[_TANKS], u[:, _HP:_HP + 1] - signals.TANK_HP_MARGIN_K)
+    top = jnp.minimum(hi[_TANKS], u[:, _HP:_HP + 1] - constraints.TANK_HP_MARGIN_K)
     u = u.at[:, _TANKS].set(lo[_TANKS] + pos[:, _TANKS] * jnp.maximum(top - lo[_TANKS], 0.0))
-    return AdmissibleSet().project(u)[0]
+    return constraints.AdmissibleSet().project(u)[0]
 
 
 # -- multisine --------------------------------------------------------------------------------------------
@@ -265,7 +263,7 @@ def multisine(key: jax.Array, n_blocks: int, *, period_blocks: int | None = None
 
     Returns:
       ``[n_blocks, 9]`` setpoints in `jbc.signals.CONTROLS` order (degC),
-      admissible (`jbc.signals.check_controls`).
+      admissible (`jbc.constraints.check_controls`).
     """
     n = check_int("n_blocks", n_blocks, 2)
     p = n if period_blocks is None else check_int("period_blocks", period_blocks, 2)
@@ -327,9 +325,7 @@ def _multisine(key, mid, amp, lo, hi, *, n: int, p: int, lines: tuple[int, ...],
 # -- test profile -----------------------------------------------------------------------------------------
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class ProfileSegments:
+class ProfileSegments(Struct):
     """The segments of a `test_profile`, per channel ``[S, 9]`` (S static).
 
     Attributes:

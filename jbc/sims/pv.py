@@ -40,6 +40,7 @@ from jbc._validation import check_range as _check_range
 from jbc._validation import is_concrete as _is_concrete
 from jbc.sims import solar
 from jbc.sims.solar import Perez, PoaIrradiance, SolarPosition
+from jbc.pytree import Struct
 
 __all__ = [
     "DCModel",
@@ -103,8 +104,7 @@ class CellTemperatureModel(Protocol):
 # ---------------------------------------------------------------------------
 # DC models
 # ---------------------------------------------------------------------------
-@_pytree_model
-class PVWattsDC:
+class PVWattsDC(Struct):
     """PVWatts DC model (Dobos 2014) with lumped system losses.
 
     ``p_dc = pdc0 * (G / 1000) * (1 + gamma (T_cell - T_ref)) * (1 - losses)``,
@@ -135,8 +135,7 @@ class PVWattsDC:
         return self
 
 
-@_pytree_model
-class SimpleDC:
+class SimpleDC(Struct):
     """EnergyPlus "PhotovoltaicPerformance:Simple": fixed efficiency, no temperature effect.
 
     ``p_dc = area * efficiency * G / 1000`` (kW), ``G`` the plane-of-array
@@ -163,8 +162,7 @@ class SimpleDC:
 # ---------------------------------------------------------------------------
 # Cell temperature
 # ---------------------------------------------------------------------------
-@_pytree_model
-class SapmTemperature:
+class SapmTemperature(Struct):
     """Sandia (King et al. 2004) cell temperature.
 
     ``T_m = G exp(a + b v) + T_air``, ``T_cell = T_m + (G / G_ref) dT``
@@ -196,8 +194,7 @@ class SapmTemperature:
         return self
 
 
-@_pytree_model
-class FaimanTemperature:
+class FaimanTemperature(Struct):
     """Faiman (2008) cell temperature: ``T_cell = T_air + G / (u0 + u1 v)``.
 
     As ``pvlib.temperature.faiman``; defaults are its values.
@@ -222,8 +219,7 @@ class FaimanTemperature:
 # ---------------------------------------------------------------------------
 # Inverters
 # ---------------------------------------------------------------------------
-@_pytree_model
-class PVWattsInverter:
+class PVWattsInverter(Struct):
     """PVWatts inverter (Dobos 2014), as ``pvlib.inverter.pvwatts``.
 
     With ``zeta = p_dc / pdc0``: ``eta = (eta_nom / eta_ref) (-0.0162 zeta -
@@ -254,8 +250,7 @@ class PVWattsInverter:
         return self
 
 
-@_pytree_model
-class ConstantEfficiencyInverter:
+class ConstantEfficiencyInverter(Struct):
     """EnergyPlus "ElectricLoadCenter:Inverter:Simple": ``p_ac = eta max(p_dc, 0)``."""
 
     efficiency: jax.typing.ArrayLike = 0.95
@@ -271,8 +266,7 @@ class ConstantEfficiencyInverter:
 # ---------------------------------------------------------------------------
 # System and chain
 # ---------------------------------------------------------------------------
-@_pytree_model
-class PVSystem:
+class PVSystem(Struct):
     """A fixed-tilt PV array and its inverter; a pytree of numeric leaves.
 
     Stack several systems of one structure (same model classes) with
@@ -340,9 +334,7 @@ ENERGYPLUS_PV = PVSystem(
 )
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class PVOutput:
+class PVOutput(Struct):
     """Every stage of the PV chain, each ``[T]``.
 
     Attributes:

@@ -41,6 +41,7 @@ import numpy as np
 
 from jbc import calendar
 from jbc._validation import is_concrete as _is_concrete
+from jbc.pytree import Struct
 
 __all__ = [
     "SolarPosition",
@@ -103,9 +104,7 @@ def _dtype(*xs):
 # ---------------------------------------------------------------------------
 # Solar position
 # ---------------------------------------------------------------------------
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class SolarPosition:
+class SolarPosition(Struct):
     """Topocentric position of the sun, each ``[T]`` (or broadcast), degrees.
 
     Attributes:
@@ -534,9 +533,7 @@ class Perez:
         return jnp.where(valid, jnp.maximum(sky, 0.0), 0.0)
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class PoaIrradiance:
+class PoaIrradiance(Struct):
     """Irradiance on the plane of array, W/m2, each ``[T]``; ``aoi_deg`` in deg."""
 
     poa_global: jax.Array

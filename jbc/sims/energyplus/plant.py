@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from jbc import calendar, signals
+from jbc import calendar, constraints, signals
 from jbc.signals import Trajectory
 from jbc.sims.energyplus import idf as _idf
 from jbc.sims.energyplus.mapping import Mapping, load_mapping
@@ -131,14 +131,14 @@ class EnergyPlusPlant:
           days: whole days to run.
           weather: an EPW path or a `jbc.sims.weather.Weather` (written to the run folder).
           u_warmup: the 9 controls for EnergyPlus' warm-up days and until the
-            first `step` (default `jbc.control.admissible.SAFE_ACTION`).
+            first `step` (default `jbc.constraints.SAFE_ACTION`).
           year: calendar year of the run (default: the weather's; for a
             path, the year `jbc.sims.weather.read_epw` picks, as EnergyPlus does).
 
         Returns:
           ``[len(channels)]`` values at the start (end of the last warm-up block).
         """
-        from jbc.control.admissible import SAFE_ACTION
+        from jbc.constraints import SAFE_ACTION
         from jbc.sims.weather import Weather, read_epw, write_epw
 
         self.close()
@@ -154,7 +154,7 @@ class EnergyPlusPlant:
         if calendar.year_of(t1 - 1.0, off) != year:
             raise ValueError(f"start/days: the run must end within {year} (EnergyPlus runs one calendar year)")
         u0 = np.asarray(SAFE_ACTION if u_warmup is None else u_warmup, float)
-        signals.check_controls(u0, name="u_warmup", tank_rule=False)
+        constraints.check_controls(u0, name="u_warmup", tank_rule=False)
         m0, d0 = _month_day(t0, off)
         m1, d1 = _month_day(t1 - 1.0, off)
         per_hour = 3600 * self.mapping.zone_steps_per_block / CONTROL_STEP_S
@@ -210,7 +210,7 @@ class EnergyPlusPlant:
         `jbc.sims.plant.simulate`'s.
         """
         u = np.asarray(u_c, float)
-        signals.check_controls(u, name="u_c", tank_rule=False)
+        constraints.check_controls(u, name="u_c", tank_rule=False)
         if u.ndim != 2 or u.shape[0] % 96:
             raise ValueError(f"u_c: expected [96 * days, 9] (whole days of 15-minute blocks), got {u.shape}")
         self.reset(start, u.shape[0] // 96, weather, u_warmup=u[0] if u_warmup is None else u_warmup)

@@ -29,18 +29,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jbc import signals
+from jbc import constraints, signals
 from jbc.sims.plant import envelope, fancoils, heatpump, switching, tanks
 from jbc.sims.plant.drivers import CONTROL_STEP_S, PLANT_STEP_S, SUBSTEPS, Drivers, to_blocks
 from jbc.sims.plant.outputs import PLANT_CHANNELS, PLANT_UNITS, StepOut, block_values
 from jbc.sims.plant.params import CP_WATER, PlantParams
+from jbc.pytree import Struct
 
 DT = PLANT_STEP_S
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class PlantState:
+class PlantState(Struct):
     """Plant state (degC; flags in [0, 1], exactly 0 or 1 unless relaxed).
 
     Attributes:
@@ -171,13 +170,13 @@ def _is_concrete(*trees) -> bool:
 
 
 def _check_controls(u_c, *, blocks: bool, what: str) -> None:
+    """Shape ``[9]`` (``[K, 9]`` for ``blocks``) and setpoints within their ranges (`jbc.constraints`)."""
     u = np.asarray(u_c)
     n = len(signals.CONTROLS)
     if u.shape != ((u.shape[0], n) if blocks and u.ndim == 2 else (n,)):
         lead = "[K, 9]" if blocks else "[9]"
         raise ValueError(f"{what}: u_c: expected shape {lead} in the order {signals.CONTROLS}, got {u.shape}")
-    if not np.all(np.isfinite(u)):
-        raise ValueError(f"{what}: u_c: expected finite setpoints (degC), got NaN/inf")
+    constraints.check_controls(u, name=f"{what}: u_c", tank_rule=False)  # plants take any setpoints in range
 
 
 def advance(params: PlantParams, state: PlantState, u_c, d_block: Drivers) -> tuple[PlantState, jax.Array]:

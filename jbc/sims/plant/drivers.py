@@ -27,6 +27,7 @@ from jbc import signals
 from jbc.sims import pv as _pv
 from jbc.sims.plant import envelope, loads
 from jbc.sims.plant.params import PlantParams
+from jbc.pytree import Struct
 
 PLANT_STEP_S = 180.0
 CONTROL_STEP_S = 900.0
@@ -34,9 +35,7 @@ SUBSTEPS = 5
 _STATIC = dict(static=True)
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class Drivers:
+class Drivers(Struct):
     """Everything exogenous per plant step; leaves ``[N, ...]`` (or one step without the axis).
 
     Attributes:

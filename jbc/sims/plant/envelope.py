@@ -28,6 +28,7 @@ import numpy as np
 
 from jbc.sims import solar
 from jbc.sims.plant.params import EnvelopeParams
+from jbc.pytree import Struct
 
 N_ZONES = 8
 N_NODES = 2 * N_ZONES
@@ -57,9 +58,7 @@ def network(env: EnvelopeParams) -> tuple[jax.Array, jax.Array, jax.Array]:
     return C, K, h
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class EnvelopeOperator:
+class EnvelopeOperator(Struct):
     """The backward-Euler step for one ``dt``, factorised once.
 
     ``W @ [x; q; T_out]`` gives ``x' = A x + B q + b T_out`` (rows 0-15) and

@@ -23,11 +23,10 @@ import jax.numpy as jnp
 from jbc import signals
 from jbc.sims.plant import tanks
 from jbc.sims.plant.drivers import Drivers
+from jbc.pytree import Struct
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class StepOut:
+class StepOut(Struct):
     """What one step reports (W; degC; fractions in [0, 1]); totals are properties.
 
     Per-zone fields are ``[8]``, per-tank ``[4]`` (with a leading time axis

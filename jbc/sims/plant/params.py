@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc.sims import pv as _pv
+from jbc.pytree import Struct
 
 _STATIC = dict(static=True)
 CP_WATER = 4186.0  # J/(kg K)
@@ -51,9 +52,7 @@ def _per_zone(day, night) -> np.ndarray:
     return np.where(_DAY, day, night).astype(np.float64)
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class EnvelopeParams:
+class EnvelopeParams(Struct):
     """Two nodes per zone (air, envelope/internal mass); W/K, J/K, m2.
 
     Attributes:
@@ -99,9 +98,7 @@ class EnvelopeParams:
     solar_to_mass: jax.Array
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class GainParams:
+class GainParams(Struct):
     """Internal gains (`jbc.sims.plant.loads` holds the schedules).
 
     Attributes:
@@ -131,9 +128,7 @@ class GainParams:
     daylight_ghi_w_m2: jax.Array
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class FanCoilParams:
+class FanCoilParams(Struct):
     """Fan coils, one per zone.
 
     Attributes:
@@ -151,9 +146,7 @@ class FanCoilParams:
     band_off_k: jax.Array
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class LoopParams:
+class LoopParams(Struct):
     """The hot-water heating loop.
 
     Attributes:
@@ -170,9 +163,7 @@ class LoopParams:
     pump_heat: jax.Array
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class HeatPumpParams:
+class HeatPumpParams(Struct):
     """Water-to-water heat pump, IDF ``HeatPump:WaterToWater:EquationFit:Heating``.
 
     Full-load ``Q = q_ref (c0 + c1 w + c2 x)``, ``P = p_ref (d0 + d1 w + d2 x)``
@@ -196,9 +187,7 @@ class HeatPumpParams:
     borehole_pump_w: jax.Array
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class GroundParams:
+class GroundParams(Struct):
     """Borehole field as one slow node: ``C dT/dt = H (T_undisturbed - T) - Q_extract``.
 
     Attributes:
@@ -214,9 +203,7 @@ class GroundParams:
     h_w_per_k: jax.Array
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class TankParams:
+class TankParams(Struct):
     """Four stratified 200 L tanks of 4 nodes, node 0 on top [IDF ``WaterHeater:Stratified``].
 
     Attributes:
@@ -257,9 +244,7 @@ class TankParams:
     dhw_pump_w: jax.Array
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class PlantParams:
+class PlantParams(Struct):
     """All plant parameters (a pytree; ``vmap`` over stacked instances).
 
     Attributes:

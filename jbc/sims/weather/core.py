@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc import calendar
+from jbc.pytree import Struct
 
 _STATIC = dict(static=True)
 
@@ -34,9 +35,7 @@ RANGES = {
 }
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class Location:
+class Location(Struct):
     """A site. Angles in degrees (north and east positive), elevation in m.
 
     ``latitude_deg``, ``longitude_deg`` and ``elevation_m`` are pytree leaves,
@@ -66,9 +65,7 @@ class Location:
 BARCELONA = Location(41.28, 2.07, 6.0, utc_offset_h=1.0, name="Barcelona El Prat (WMO 081810)")
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class Weather(calendar.UniformTimeAxis):
+class Weather(Struct, calendar.UniformTimeAxis):
     """Outdoor conditions, each series ``[T]`` on one uniform grid.
 
     Attributes:

@@ -72,6 +72,7 @@ from jbc import calendar
 from jbc._validation import check_int
 from jbc.sims.solar import erbs, extraterrestrial_normal, relative_airmass, solar_position
 from jbc.sims.weather.core import BARCELONA, Location, Weather
+from jbc.pytree import Struct
 
 __all__ = [
     "SyntheticClimate",
@@ -94,9 +95,7 @@ _QUAD_S = 300.0  # clear-sky quadrature: at most 300 s between solar positions
 _SUNRISE_GRID = 144  # solar positions per day (10 min) to locate sunrise
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class SyntheticClimate:
+class SyntheticClimate(Struct):
     """Parameters of the synthetic-weather model; monthly fields are ``[12]`` (Jan..Dec).
 
     Monthly fields:
@@ -493,9 +492,7 @@ def _magnus_es(t_c):
     return 6.112 * jnp.exp(17.62 * t_c / (243.12 + t_c))
 
 
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class SyntheticGrid:
+class SyntheticGrid(Struct):
     """The calendar of one run, computed on the host by `synthetic_grid`.
 
     Array fields are pytree leaves (so a jitted `generate_weather` takes

@@ -4,7 +4,7 @@
     python benchmarks/calibrate_synthetic_weather.py --fit      # re-derive the parameter table
 
 The table compares, per calendar month, the statistics of
-`jbc.sims.weather.synthetic.monthly_statistics` for the IWEC file (the
+`monthly_statistics` (``tests/weather_stats.py``) for the IWEC file (the
 paper's weather, the calibration target), the TMYx file of ``energym/``
 (ISD record 1973-2017, typical months from 1977-2015: a second opinion; not
 the TMYx 2003-2017 of the calibration note), the synthetic weather averaged
@@ -12,7 +12,7 @@ over ``--seeds`` seeds of one year
 each, and seed 0 alone. ``--fit`` estimates the model's parameters from
 IWEC (direct statistics), then moves the ones whose effect is indirect by
 moment matching on simulated years, and prints the `SyntheticClimate` to
-paste into ``jbc/sims/weather/synthetic.py``.
+paste into ``jbc/sims/weather/climate.py``.
 
 Needs pvlib (test extra) to read the EPW files and ``../shared/energym``
 (or ``$JBC_SHARED/energym``).
@@ -30,16 +30,14 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jbc.sims.weather.core import Location, Weather
-from jbc.sims.weather.synthetic import (
-    BARCELONA_CLIMATE,
-    SyntheticClimate,
-    clear_sky_ghi,
-    monthly_statistics,
-    synthetic_weather,
-)
+from jbc.sims.clearsky import clear_sky_ghi
+from jbc.sims.weather import Weather, synthetic_weather
+from jbc.sims.weather.climate import BARCELONA_CLIMATE, SyntheticClimate
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))  # the calibration statistics live beside the tests that check them
+from weather_stats import epw_weather, monthly_statistics  # noqa: E402
+
 ENERGYM = Path(os.environ.get("JBC_SHARED", REPO.parent / "shared")) / "energym"
 IWEC = ENERGYM / "ESP_Barcelona.081810_IWEC.epw"
 TMYX = ENERGYM / "ESP_CT_Barcelona-El.Prat.AP.081810_TMYx.epw"
@@ -61,21 +59,6 @@ ROWS = (
     ("wind_mean_ms", "mean wind (m/s)", 2),
     ("diffuse_frac", "diffuse fraction", 3),
 )
-
-
-def epw_weather(path: Path) -> Weather:
-    """An EPW file as a `Weather` (read with pvlib; stamps at the hour ends)."""
-    import pvlib
-
-    df, meta = pvlib.iotools.read_epw(str(path), coerce_year=2017)
-    loc = Location(float(meta["latitude"]), float(meta["longitude"]), float(meta["altitude"]),
-                   utc_offset_h=float(meta["TZ"]), name=str(meta["city"]))
-    # pvlib labels each row with the start of its hour; jbc stamps the end.
-    start_s = float((df.index[0] + np.timedelta64(1, "h")).timestamp())
-    col = lambda k: jax.numpy.asarray(df[k].to_numpy(np.float64))  # noqa: E731
-    return Weather(ghi=col("ghi"), dni=col("dni"), dhi=col("dhi"), t_out=col("temp_air"),
-                   rh=col("relative_humidity"), wind=col("wind_speed"), location=loc,
-                   start_s=start_s, step_s=3600.0)
 
 
 def mean_stats(stats: list[dict]) -> dict:
@@ -126,7 +109,7 @@ def _daily(weather: Weather):
     """Daily K, months, daily mean dew-point depression of an hourly weather starting at 01:00 on 1 Jan."""
     n = weather.n_steps // 24
     g = np.asarray(weather.ghi).reshape(n, 24).sum(1)
-    cs = np.asarray(clear_sky_ghi(weather)).reshape(n, 24).sum(1)
+    cs = np.asarray(clear_sky_ghi(weather, BARCELONA_CLIMATE.linke)).reshape(n, 24).sum(1)
     months = (weather.datetimes()[::24].astype("datetime64[M]").astype(int)) % 12
     return g / cs, g, cs, months
 
@@ -238,7 +221,7 @@ def climate_source(c: SyntheticClimate) -> str:
     for f in dataclasses.fields(c):
         v = getattr(c, f.name)
         if np.ndim(v):
-            lines.append(f"    {f.name}=_a({', '.join(f'{x:.3f}' for x in np.asarray(v))}),")
+            lines.append(f"    {f.name}=np.array([{', '.join(f'{x:.3f}' for x in np.asarray(v))}]),")
         else:
             lines.append(f"    {f.name}={float(v):.3f},")
     return "\n".join(lines + [")"])

@@ -10,20 +10,16 @@ import numpy as np
 import pytest
 
 from jbc import calendar
-from jbc.sims.solar import solar_position
-from jbc.sims.weather import BARCELONA, Location, Weather
-from jbc.sims.weather.synthetic import (
-    BARCELONA_CLIMATE,
-    clear_sky_ghi,
-    generate_weather,
-    ineichen_ghi,
-    monthly_statistics,
-    synthetic_grid,
-    synthetic_weather,
-)
+from jbc.sims.clearsky import clear_sky_ghi, ineichen_ghi
+from jbc.sims.solar import extraterrestrial_normal, solar_position
+from jbc.sims.weather import BARCELONA, Weather
+from jbc.sims.weather.climate import BARCELONA_CLIMATE, K_MAX
+from jbc.sims.weather.synthetic import KC_MAX, KC_MIN, generate_weather, synthetic_grid, synthetic_weather
 from tests.helpers import assert_allclose
+from tests.weather_stats import epw_weather, monthly_statistics
 
 SERIES = ("ghi", "dni", "dhi", "t_out", "rh", "wind")
+LINKE = BARCELONA_CLIMATE.linke
 
 
 # ---------------------------------------------------------------------------
@@ -41,21 +37,14 @@ def one_year() -> Weather:
 
 
 @pytest.fixture(scope="module")
+def five_clear_sky(five_years) -> np.ndarray:
+    """Clear-sky GHI on the grid of `five_years` (W/m2)."""
+    return np.asarray(clear_sky_ghi(five_years, LINKE))
+
+
+@pytest.fixture(scope="module")
 def five_stats(five_years):
     return monthly_statistics(five_years)
-
-
-def _epw_weather(path) -> Weather:
-    """An EPW file read with pvlib, as a `Weather` (pvlib labels the hour's start, jbc its end)."""
-    pvlib = pytest.importorskip("pvlib")
-    df, meta = pvlib.iotools.read_epw(str(path), coerce_year=2017)
-    loc = Location(float(meta["latitude"]), float(meta["longitude"]), float(meta["altitude"]),
-                   utc_offset_h=float(meta["TZ"]))
-    col = lambda k: jnp.asarray(df[k].to_numpy(np.float64))  # noqa: E731
-    start_s = float((df.index[0] + np.timedelta64(1, "h")).timestamp())
-    return Weather(ghi=col("ghi"), dni=col("dni"), dhi=col("dhi"), t_out=col("temp_air"),
-                   rh=col("relative_humidity"), wind=col("wind_speed"), location=loc,
-                   start_s=start_s, step_s=3600.0)
 
 
 def _midpoint_zenith(w: Weather) -> np.ndarray:
@@ -67,7 +56,8 @@ def _midpoint_zenith(w: Weather) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def iwec(iwec_epw) -> Weather:
-    return _epw_weather(iwec_epw)
+    pytest.importorskip("pvlib")
+    return epw_weather(iwec_epw)
 
 
 @pytest.fixture(scope="module")
@@ -98,10 +88,6 @@ def test_multi_year_grid_keeps_leap_days(five_years):
     assert str(dt[-1]) == "2022-01-01T00:00:00"
     assert np.datetime64("2020-02-29T12:00:00") in dt
     assert w.between("2020-02-29", "2020-03-01").n_steps == 24
-
-
-def test_validates(five_years):
-    five_years.validate()
 
 
 # ---------------------------------------------------------------------------
@@ -147,15 +133,44 @@ def test_core_jits_and_vmaps_over_keys(one_year):
 # ---------------------------------------------------------------------------
 # Physics
 # ---------------------------------------------------------------------------
-def test_irradiance_is_physical(five_years):
+def test_series_are_finite_and_physical(five_years):
+    """Every series finite and in Barcelona's physical range; humidity and the diffuse split consistent."""
+    w = five_years
+    series = {k: np.asarray(getattr(w, k)) for k in SERIES}
+    for k, v in series.items():
+        assert v.dtype == np.float64 and v.shape == (w.n_steps,) and np.all(np.isfinite(v)), k
+    ghi, dni, dhi = series["ghi"], series["dni"], series["dhi"]
+    assert ghi.min() >= 0 and dni.min() >= 0 and dhi.min() >= 0
+    # the beam cannot exceed its extraterrestrial value; the diffuse part is a share of the global
+    days, _ = calendar.split_days(w.times_s() - 0.5 * w.step_s)
+    assert np.all(dni <= np.asarray(extraterrestrial_normal(jnp.asarray(days))))
+    assert np.all(dhi <= ghi + 1e-9)
+    # no beam (sun below 3 deg of elevation, or night): all of the global irradiance is diffuse
+    no_beam = dni == 0
+    assert 0.4 < no_beam.mean() < 0.6 and np.all(dhi[no_beam] == ghi[no_beam])
+    # El Prat records: -10 .. 39 degC; hour-to-hour changes of a few K at most
+    t_out = series["t_out"]
+    assert -10.0 < t_out.min() and t_out.max() < 39.0
+    assert np.abs(np.diff(t_out)).max() < 5.0
+    # the dew point stays below the temperature (a soft floor on the depression): never saturated
+    rh = series["rh"]
+    assert 3.0 <= rh.min() and rh.max() < 100.0
+    wind = series["wind"]
+    assert wind.min() >= 0.0 and wind.max() < 40.0
+
+
+def test_irradiance_is_physical(five_years, five_clear_sky):
     w = five_years
     ghi, dni, dhi = (np.asarray(getattr(w, k)) for k in ("ghi", "dni", "dhi"))
-    cs = np.asarray(clear_sky_ghi(w))
+    cs = five_clear_sky
     night = cs == 0.0
     assert night.mean() > 0.4
     assert np.all(ghi[night] == 0) and np.all(dni[night] == 0) and np.all(dhi[night] == 0)
-    assert np.all(ghi <= 1.1 * cs + 1e-9)
-    assert np.all(dhi <= ghi + 1e-9) and dni.max() < 1100.0
+    # hourly: GHI is the hourly clear-sky index, in [KC_MIN, KC_MAX], times clear sky
+    assert np.all(ghi <= KC_MAX * cs + 1e-9) and np.all(ghi >= KC_MIN * cs - 1e-9)
+    k_d = ghi.reshape(-1, 24).sum(axis=1) / cs.reshape(-1, 24).sum(axis=1)
+    assert k_d.max() <= K_MAX
+    assert dni.max() < 1100.0
     # closure ghi = dhi + dni cos z where the sun is well up (cos z of the hour's midpoint
     # vs the hour's mean cos z used by the generator: < 1 % apart there)
     z = _midpoint_zenith(w)
@@ -163,7 +178,7 @@ def test_irradiance_is_physical(five_years):
     assert_allclose((dhi + dni * np.cos(np.deg2rad(z)))[up], ghi[up], rtol=0.02, atol=2.0)
 
 
-def test_temperature_and_humidity_cycles(five_years):
+def test_temperature_and_humidity_cycles(five_years, five_clear_sky):
     w = five_years
     feb = w.datetimes().astype("datetime64[M]").astype(int) % 12 == 1
     T = np.asarray(w.t_out)
@@ -176,7 +191,7 @@ def test_temperature_and_humidity_cycles(five_years):
     rh_dev = rh - rh.mean(axis=1, keepdims=True)
     assert np.corrcoef(t_dev.ravel(), rh_dev.ravel())[0, 1] < -0.6
     # amplitude grows with the daily clear-sky index
-    cs = np.asarray(clear_sky_ghi(w)).reshape(-1, 24).sum(axis=1)
+    cs = five_clear_sky.reshape(-1, 24).sum(axis=1)
     k = np.asarray(w.ghi).reshape(-1, 24).sum(axis=1) / cs
     amp = np.ptp(T.reshape(-1, 24), axis=1)
     assert np.corrcoef(k, amp)[0, 1] > 0.3
@@ -197,7 +212,7 @@ def test_finer_step_keeps_the_hours(one_year):
         assert_allclose(np.asarray(getattr(fine, k))[3::4], getattr(one_year, k), rtol=1e-9, atol=1e-9,
                         err_msg=k)
     # zero while the sun is down at the finer resolution too
-    cs = np.asarray(clear_sky_ghi(fine))
+    cs = np.asarray(clear_sky_ghi(fine, LINKE))
     assert np.all(np.asarray(fine.ghi)[cs == 0] == 0)
     # the diffuse split follows the finer geometry: closure at each quarter hour
     z = _midpoint_zenith(fine)
@@ -221,7 +236,7 @@ def test_ineichen_matches_pvlib():
 def test_clear_sky_reaches_the_noted_totals(one_year):
     # calibration note, section 1: pvlib Ineichen with its Linke climatology, mid-month
     # daily clear-sky GHI 2.44 / 3.52 / 4.98 / 6.50 kWh/m2 (Jan-Apr)
-    cs = np.asarray(clear_sky_ghi(one_year)).reshape(-1, 24).sum(axis=1) / 1000.0
+    cs = np.asarray(clear_sky_ghi(one_year, LINKE)).reshape(-1, 24).sum(axis=1) / 1000.0
     for day, ref in ((14, 2.44), (45, 3.52), (73, 4.98), (104, 6.50)):
         assert_allclose(cs[day], ref, rtol=0.03)  # note rounds and takes other days of the month
 
@@ -280,6 +295,19 @@ def test_custom_climate_is_used():
     warm = dataclasses.replace(BARCELONA_CLIMATE, t_mean_c=BARCELONA_CLIMATE.t_mean_c + 2.0)
     a, b = synthetic_weather(), synthetic_weather(climate=warm)
     assert_allclose(np.mean(b.t_out) - np.mean(a.t_out), 2.0, atol=0.01)
+
+
+@pytest.mark.parametrize("changes, name", [
+    (dict(t_mean_c=BARCELONA_CLIMATE.t_mean_c[:11]), "t_mean_c"),
+    (dict(p_clear=BARCELONA_CLIMATE.p_clear + 0.5), "p_clear"),
+    (dict(linke=np.full(12, np.nan)), "linke"),
+    (dict(kc_rho=1.0), "kc_rho"),
+    (dict(wind_shape=0.0), "wind_shape"),
+    (dict(t_noise_sd_k=-0.1), "t_noise_sd_k"),
+])
+def test_climate_refuses_values_outside_the_model(changes, name):
+    with pytest.raises(ValueError, match=f"SyntheticClimate.{name}"):
+        BARCELONA_CLIMATE.replace(**changes)
 
 
 # ---------------------------------------------------------------------------

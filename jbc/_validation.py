@@ -36,3 +36,22 @@ def check_range(owner: str, name: str, value, lo: float, hi: float, *, lo_open: 
     if np.any(bad):
         lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
         raise ValueError(f"{owner}.{name}: expected finite values in {lb}{lo}, {hi}{rb}, got {v}")
+
+
+def check_array(owner: str, name: str, value, shape: tuple[int, ...] | None = None, *,
+                nonnegative: bool = False) -> None:
+    """Raise ``ValueError`` naming ``owner.name`` unless ``value`` has ``shape`` and finite values.
+
+    ``shape=None`` accepts any shape; ``nonnegative`` also refuses values
+    below 0. Traced values are skipped (their values are unknown until run
+    time).
+    """
+    if isinstance(value, jax.core.Tracer):
+        return
+    a = np.asarray(value, dtype=np.float64)
+    if shape is not None and a.shape != tuple(shape):
+        raise ValueError(f"{owner}.{name}: expected shape {list(shape)}, got {list(a.shape)}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{owner}.{name}: expected finite values, got {a}")
+    if nonnegative and (a < 0).any():
+        raise ValueError(f"{owner}.{name}: expected values >= 0, got {a}")

@@ -23,8 +23,10 @@ A subclass is
   ``ValueError`` naming the field) runs after ``__init__`` when no leaf is
   a tracer, so a bad value is refused where it is made and never inside
   ``jit``/``vmap``/``grad``, where JAX rebuilds objects from leaves
-  without calling ``__init__``. `validate` runs the same check on demand
-  (after a ``tree_map``, say) and returns the object.
+  without calling ``__init__``. `validate` runs the checks on demand
+  (after a ``tree_map``, say) on the object and every `Struct` inside
+  it, innermost first, and returns the object; a container's
+  ``__check_init__`` checks its own fields only.
 
 Subclasses are leaves in the design sense: interfaces are
 `typing.Protocol`s, not base classes with behaviour to override.
@@ -37,6 +39,8 @@ from typing import Any, TypeVar
 
 import jax
 
+from jbc._validation import is_concrete
+
 __all__ = ["Struct", "static_field"]
 
 T = TypeVar("T", bound="Struct")
@@ -47,10 +51,6 @@ def static_field(**kwargs) -> Any:
     metadata = dict(kwargs.pop("metadata", None) or {})
     metadata["static"] = True
     return dataclasses.field(metadata=metadata, **kwargs)
-
-
-def _is_concrete(obj) -> bool:
-    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(obj))
 
 
 def _register(cls) -> None:
@@ -78,6 +78,17 @@ def _register(cls) -> None:
     jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten_func=flatten)
 
 
+def _structs(obj: "Struct"):
+    """The `Struct` objects in ``obj``'s fields (at any depth, through any containers), then ``obj``."""
+    for f in dataclasses.fields(obj):
+        if f.metadata.get("static", False):
+            continue
+        for child in jax.tree_util.tree_leaves(getattr(obj, f.name), is_leaf=lambda x: isinstance(x, Struct)):
+            if isinstance(child, Struct):
+                yield from _structs(child)
+    yield obj
+
+
 class Struct:
     """Base of every jbc pytree class (module docstring)."""
 
@@ -89,16 +100,20 @@ class Struct:
         _register(cls)
 
     def __post_init__(self) -> None:
-        if _is_concrete(self):
+        if is_concrete(self):
             self.__check_init__()
 
     def __check_init__(self) -> None:
         """Validate the fields (raise ``ValueError`` naming the field); runs only on concrete values."""
 
     def validate(self: T) -> T:
-        """Run ``__check_init__`` now (skipped where a leaf is traced); returns ``self``."""
-        if _is_concrete(self):
-            self.__check_init__()
+        """Run ``__check_init__`` of ``self`` and of every `Struct` inside it, innermost first; returns ``self``.
+
+        Each object's check is skipped where one of its leaves is traced.
+        """
+        for node in _structs(self):
+            if is_concrete(node):
+                node.__check_init__()
         return self
 
     def replace(self: T, **changes) -> T:

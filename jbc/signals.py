@@ -94,6 +94,10 @@ class Trajectory(Struct, calendar.UniformTimeAxis):
       start_s: UTC POSIX time of the first sample, the end of its interval (static).
       step_s: step in seconds (static).
       utc_offset_h: local standard time minus UTC, for display and dates (static).
+
+    Checked when built outside tracing (`jbc.pytree.Struct`): ``values``
+    against the channels, unique names, the time grid and finite values;
+    a ``ValueError`` names the field (and the first bad channel and sample).
     """
 
     values: jax.Array
@@ -127,29 +131,32 @@ class Trajectory(Struct, calendar.UniformTimeAxis):
             raise ValueError("Trajectory.from_columns: expected every column of shape [T], got "
                              + ", ".join(f"{n}: {c.shape}" for n, c in zip(names, cols)))
         return cls(jnp.stack(cols, axis=-1), names, tuple(us), float(start_s), float(step_s),
-                   float(utc_offset_h)).validate()
+                   float(utc_offset_h))
 
     # -- checks ------------------------------------------------------------
-    def validate(self) -> "Trajectory":
-        """Check shapes, names, finiteness; returns ``self``. Host-side."""
+    def __check_init__(self) -> None:
+        """Shapes against the channels, unique names, the time grid, finite values (host-side)."""
         v = np.asarray(self.values)
-        if v.ndim != 2 or v.shape[1] != len(self.channels):
-            raise ValueError(f"Trajectory.values: expected shape [T, {len(self.channels)}] for channels "
+        n = len(self.channels)
+        if v.ndim < 2 or v.shape[-1] != n:
+            raise ValueError(f"Trajectory.values: expected shape [T, {n}] (or [B, T, {n}]) for channels "
                              f"{self.channels}, got {v.shape}")
-        if len(self.units) != len(self.channels):
-            raise ValueError(f"Trajectory.units: expected {len(self.channels)} units, got {len(self.units)}")
-        if len(set(self.channels)) != len(self.channels):
+        if len(self.units) != n:
+            raise ValueError(f"Trajectory.units: expected {n} units, got {len(self.units)}")
+        if len(set(self.channels)) != n:
             dup = sorted({c for c in self.channels if self.channels.count(c) > 1})
-            raise ValueError(f"Trajectory.channels: duplicate names {dup}")
-        if not (self.step_s > 0 and np.isfinite(self.start_s)):
-            raise ValueError(f"Trajectory: expected finite start_s and positive step_s, got "
-                             f"{self.start_s}, {self.step_s}")
+            raise ValueError(f"Trajectory.channels: expected unique names, got duplicates {dup}")
+        if not (self.step_s > 0 and np.isfinite(self.step_s)):
+            raise ValueError(f"Trajectory.step_s: expected a positive number of seconds, got {self.step_s}")
+        if not np.isfinite(self.start_s):
+            raise ValueError(f"Trajectory.start_s: expected finite POSIX seconds, got {self.start_s}")
         bad = ~np.isfinite(v)
         if bad.any():
-            i, j = np.argwhere(bad)[0]
-            raise ValueError(f"Trajectory: channel {self.channels[j]!r} is {v[i, j]} at sample {i} "
+            where = tuple(int(x) for x in np.argwhere(bad)[0])
+            i, j = where[-2:]
+            batch = f" of batch member {where[:-2]}" if len(where) > 2 else ""
+            raise ValueError(f"Trajectory.values: channel {self.channels[j]!r} is {v[where]} at sample {i}{batch} "
                              f"({self.datetimes()[i]}); expected finite values")
-        return self
 
     # -- time axis ---------------------------------------------------------
     @property
@@ -238,12 +245,11 @@ class Trajectory(Struct, calendar.UniformTimeAxis):
         check_format(g, FORMAT, FORMAT_VERSION, f"{where}/{name}")
         try:
             values = np.asarray(g["values"])
-            traj = cls(jnp.asarray(values), tuple(str(c) for c in g.attrs["channels"]),
+            return cls(jnp.asarray(values), tuple(str(c) for c in g.attrs["channels"]),
                        tuple(str(u) for u in g.attrs["units"]), float(g.attrs["start_s"]),
                        float(g.attrs["step_s"]), float(g.attrs["utc_offset_h"]))
         except KeyError as err:
             raise ValueError(f"{where}/{name}: missing {err}; the file is incomplete or corrupt") from None
-        return traj.validate()
 
     def to_csv(self, path: str | Path) -> None:
         """Write a CSV: local time, UTC POSIX seconds, then ``name [unit]`` columns."""
@@ -292,9 +298,8 @@ def merge(parts: Sequence[Trajectory]) -> Trajectory:
                 or not np.isclose(p.step_s, first.step_s):
             raise ValueError(f"merge: part {k} covers {p.n_steps} samples of {p.step_s} s from "
                              f"{p.datetimes()[0]}, expected the time axis of part 0")
-    out = dataclasses.replace(first, values=jnp.concatenate([p.values for p in parts], axis=-1),
-                              channels=sum((p.channels for p in parts), ()),
-                              units=sum((p.units for p in parts), ()))
-    if len(set(out.channels)) != len(out.channels):
-        raise ValueError(f"merge: channel names collide: {out.channels}")
-    return out
+    channels = sum((p.channels for p in parts), ())
+    if len(set(channels)) != len(channels):
+        raise ValueError(f"merge: channel names collide: {channels}")
+    return dataclasses.replace(first, values=jnp.concatenate([p.values for p in parts], axis=-1),
+                               channels=channels, units=sum((p.units for p in parts), ()))

@@ -234,9 +234,8 @@ def test_float32_in_float32_out():
 def test_bad_weather_raises():
     _, w = _tmy3()
     wk = _week(w)
-    bad = dataclasses.replace(wk, ghi=wk.ghi.at[3].set(jnp.nan))
     with pytest.raises(ValueError, match="Weather.ghi"):
-        pv.pv_power(PAPER_PV, bad)
+        pv.pv_power(PAPER_PV, dataclasses.replace(wk, ghi=wk.ghi.at[3].set(jnp.nan)))
     with pytest.raises(ValueError, match="Weather.dni"):
         pv.pv_power(PAPER_PV, dataclasses.replace(wk, dni=wk.dni[:-1]))
     with pytest.raises(ValueError, match="wind"):
@@ -246,21 +245,35 @@ def test_bad_weather_raises():
     assert pv.pv_power(PAPER_PV, dataclasses.replace(wk, wind=None), wind_m_s=1.0).shape == (wk.n_steps,)
 
 
-@pytest.mark.parametrize("system, field", [
-    (PAPER_PV.replace(surface_tilt_deg=95.0), "surface_tilt_deg"),
-    (PAPER_PV.replace(surface_tilt_deg=float("nan")), "surface_tilt_deg"),
-    (PAPER_PV.replace(surface_azimuth_deg=-10.0), "surface_azimuth_deg"),
-    (PAPER_PV.replace(albedo=1.5), "albedo"),
-    (PAPER_PV.replace(dc=PVWattsDC(pdc0_kw=-1.0)), "pdc0_kw"),
-    (PAPER_PV.replace(dc=PVWattsDC(losses=1.0)), "losses"),
-    (PAPER_PV.replace(inverter=PVWattsInverter(eta_inv_nom=1.2)), "eta_inv_nom"),
-    (PAPER_PV.replace(temperature=FaimanTemperature(u0=0.0)), "u0"),
-    (ENERGYPLUS_PV.replace(dc=pv.SimpleDC(efficiency=0.0)), "efficiency"),
+@pytest.mark.parametrize("make, field", [
+    (lambda: PAPER_PV.replace(surface_tilt_deg=95.0), "PVSystem.surface_tilt_deg"),
+    (lambda: PAPER_PV.replace(surface_tilt_deg=float("nan")), "PVSystem.surface_tilt_deg"),
+    (lambda: PAPER_PV.replace(surface_azimuth_deg=-10.0), "PVSystem.surface_azimuth_deg"),
+    (lambda: PAPER_PV.replace(albedo=1.5), "PVSystem.albedo"),
+    (lambda: PAPER_PV.replace(dc=PVWattsDC(pdc0_kw=-1.0)), "PVWattsDC.pdc0_kw"),
+    (lambda: PAPER_PV.replace(dc=PVWattsDC(losses=1.0)), "PVWattsDC.losses"),
+    (lambda: PAPER_PV.replace(inverter=PVWattsInverter(eta_inv_nom=1.2)), "PVWattsInverter.eta_inv_nom"),
+    (lambda: PAPER_PV.replace(temperature=FaimanTemperature(u0=0.0)), "FaimanTemperature.u0"),
+    (lambda: ENERGYPLUS_PV.replace(dc=pv.SimpleDC(efficiency=0.0)), "SimpleDC.efficiency"),
+    (lambda: PAPER_PV.replace(dc=PVWattsInverter()), "PVSystem.dc: expected a model with dc_power_kw"),
 ])
-def test_bad_system_raises(system, field):
+def test_bad_system_raises(make, field):
+    # Refused where it is built (`__check_init__`), before pv_power sees it.
     _, w = _tmy3()
     with pytest.raises(ValueError, match=field):
-        pv.pv_power(system, _week(w, n=24))
+        pv.pv_power(make(), _week(w, n=24))
+
+
+def test_system_rebuilt_from_leaves_is_validated_by_pv_power():
+    _, w = _tmy3()
+    flat, treedef = jax.tree_util.tree_flatten_with_path(PAPER_PV)
+    leaves = [-x if jax.tree_util.keystr(path) == ".surface_tilt_deg" else x for path, x in flat]
+    flipped = jax.tree_util.tree_unflatten(treedef, leaves)  # no __init__, no checks
+    with pytest.raises(ValueError, match="PVSystem.surface_tilt_deg"):
+        pv.pv_power(flipped, _week(w, n=24))
+    nested = PAPER_PV.replace(inverter=jax.tree_util.tree_map(lambda x: 2.0 * x, PAPER_PV.inverter))
+    with pytest.raises(ValueError, match="PVWattsInverter.eta_inv_nom"):
+        pv.pv_power(nested, _week(w, n=24))
 
 
 def test_not_a_system_raises():

@@ -228,16 +228,30 @@ def test_poa_vs_pvlib_tmy3(sky, name, tilt, azimuth):
     assert np.all(np.isfinite(np.asarray(ours.poa_global))) and np.all(np.asarray(ours.poa_global) >= 0)
 
 
-def test_sky_models_are_static_configuration():
-    # Hashable, equal by class: safe as static jit arguments (they are not pytrees).
-    assert Perez() == Perez() and hash(Perez()) == hash(Perez())
-    assert len({Isotropic(), HayDavies(), Perez()}) == 3
+def test_sky_models_are_leafless_pytrees_with_their_own_programs():
+    skies = (Perez(), HayDavies(), Isotropic())
+    assert all(jax.tree_util.tree_leaves(sky) == [] for sky in skies)
+    assert len({jax.tree_util.tree_structure(sky) for sky in skies}) == 3
+    # Equal by class and hashable, so a static argument works too.
+    assert Perez() == Perez() and hash(Perez()) == hash(Perez()) and Perez() != HayDavies()
     pos = solar.solar_position_at(Location(41.28, 2.07), [1.5e9 + 3600 * k for k in range(4)])
     x, e0 = jnp.array([700.0, 650.0, 600.0, 550.0]), jnp.full(4, 1361.0)
-    results = [solar.poa_irradiance(30.0, 180.0, pos, x, x, 0.3 * x, dni_extra=e0, sky=sky).poa_sky_diffuse
-               for sky in (Perez(), HayDavies(), Isotropic(), Perez())]
-    assert_allclose(results[0], results[3])
+    traces = []
+
+    @jax.jit
+    def sky_diffuse(sky, dni):
+        traces.append(type(sky).__name__)
+        return solar.poa_irradiance(30.0, 180.0, pos, dni, x, 0.3 * x, dni_extra=e0, sky=sky).poa_sky_diffuse
+
+    results = [sky_diffuse(sky, x) for sky in (Perez(), HayDavies(), Isotropic(), Perez())]
+    assert traces == ["Perez", "HayDavies", "Isotropic"]  # the second Perez reuses its program
+    for sky, r in zip((Perez(), HayDavies(), Isotropic(), Perez()), results):
+        eager = solar.poa_irradiance(30.0, 180.0, pos, x, x, 0.3 * x, dni_extra=e0, sky=sky).poa_sky_diffuse
+        assert_allclose(r, eager)
     assert not np.allclose(results[0], results[1]) and not np.allclose(results[1], results[2])
+    static = jax.jit(lambda dni, sky: solar.poa_irradiance(30.0, 180.0, pos, dni, x, 0.3 * x, dni_extra=e0,
+                                                           sky=sky).poa_sky_diffuse, static_argnames="sky")
+    assert_allclose(static(x, sky=HayDavies()), results[1])
 
 
 def test_poa_needs_dni_extra():

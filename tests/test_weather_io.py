@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
 
 import jax
 import jax.numpy as jnp
@@ -116,7 +115,7 @@ def test_out_of_sequence(tmp_path):
 
 def test_bad_header(tmp_path):
     path = _write_rows(tmp_path, lambda ls: ls.__setitem__(0, "LOCATION,x,-,-,src,-,95.0,2.0,1.0,5.0"))
-    with pytest.raises(ValueError, match=r"line 1: Location.latitude_deg: expected values in \[-90, 90\]"):
+    with pytest.raises(ValueError, match=r"line 1: Location.latitude_deg: expected finite values in \[-90, 90\]"):
         read_epw(path)
     path = _write_rows(tmp_path, lambda ls: ls.__setitem__(0, "NOT A LOCATION"))
     with pytest.raises(ValueError, match="line 1: expected 'LOCATION"):

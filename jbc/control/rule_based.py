@@ -9,17 +9,26 @@ one controller.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import field
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from jbc._validation import check_array, check_range
 from jbc.control.protocol import Forecast, Observation, StepInfo
 from jbc.pytree import Struct
+from jbc.signals import CHANNELS
 
 
 class HeatingCurve(Struct):
-    """``sp_hp = clip(offset_c + slope * t_out, low_c, high_c)`` (degC)."""
+    """``sp_hp = clip(offset_c + slope * t_out, low_c, high_c)`` (degC).
+
+    Attributes:
+      offset_c: supply temperature at 0 degC outdoors, degC.
+      slope: change of supply per degree outdoors, K/K, in [-5, 0].
+      low_c, high_c: the clip, within the ``sp_hp`` range [40, 55] degC, ``low_c <= high_c``.
+    """
 
     offset_c: jax.typing.ArrayLike = 55.0
     slope: jax.typing.ArrayLike = -0.75
@@ -28,6 +37,15 @@ class HeatingCurve(Struct):
 
     def __call__(self, t_out):
         return jnp.clip(self.offset_c + self.slope * t_out, self.low_c, self.high_c)
+
+    def __check_init__(self) -> None:
+        hp = CHANNELS["sp_hp"]
+        check_array("HeatingCurve", "offset_c", self.offset_c)
+        check_range("HeatingCurve", "slope", self.slope, -5.0, 0.0)
+        check_range("HeatingCurve", "low_c", self.low_c, hp.low, hp.high)
+        check_range("HeatingCurve", "high_c", self.high_c, hp.low, hp.high)
+        if np.any(np.asarray(self.low_c) > np.asarray(self.high_c)):
+            raise ValueError(f"HeatingCurve.low_c: expected <= high_c ({self.high_c}), got {self.low_c}")
 
 
 class RuleBased(Struct):
@@ -38,8 +56,8 @@ class RuleBased(Struct):
     outdoors); the runner projects such actions and counts them.
 
     Attributes:
-      zone_setpoint_c: the four apartment thermostat setpoints, degC.
-      tank_setpoint_c: the four tank bottom setpoints, degC.
+      zone_setpoint_c: the four apartment thermostat setpoints (or one for all), degC, in [19, 25].
+      tank_setpoint_c: the four tank bottom setpoints (or one for all), degC, in [35, 50].
       curve: heat-pump supply heating curve.
 
     ``name`` ("RB 20") is derived from the setpoints, not stored as a static
@@ -76,18 +94,15 @@ class RuleBased(Struct):
         tanks = jnp.broadcast_to(jnp.asarray(self.tank_setpoint_c, sp_hp.dtype), shape + (4,))
         return jnp.concatenate([zones, tanks, sp_hp[..., None]], axis=-1)
 
-    def validate(self) -> "RuleBased":
-        for name, lo, hi, v in (("zone_setpoint_c", 19, 25, self.zone_setpoint_c),
-                                ("tank_setpoint_c", 35, 50, self.tank_setpoint_c)):
-            a = jnp.asarray(v)
-            if bool(jnp.any((a < lo) | (a > hi))):
-                raise ValueError(f"RuleBased.{name}: expected [{lo}, {hi}] degC, got {v}")
-        return self
+    def __check_init__(self) -> None:
+        for name, channel in (("zone_setpoint_c", "sp_zone_1"), ("tank_setpoint_c", "sp_tank_1")):
+            c = CHANNELS[channel]
+            check_range("RuleBased", name, getattr(self, name), c.low, c.high)
 
 
 def rule_based(setpoint_c: float) -> RuleBased:
     """RB with the given zone setpoint (19, 19.5, 20, 21 in the paper)."""
-    return RuleBased(zone_setpoint_c=float(setpoint_c)).validate()
+    return RuleBased(zone_setpoint_c=float(setpoint_c))
 
 
 #: The paper's four rule-based controllers, by CLI name.

@@ -13,7 +13,7 @@ With ``N`` samples, zone temperatures ``T_r`` (8 zones) and comfort band
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import fields
 
 import jax
 import jax.numpy as jnp

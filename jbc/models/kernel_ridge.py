@@ -22,8 +22,6 @@ jittable and vmappable over several datasets of one size, `predict` and
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import cho_factor, cho_solve

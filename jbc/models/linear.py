@@ -14,14 +14,12 @@ dtype (identification wants float64).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from jbc._validation import is_concrete
+from jbc._validation import check_array
 from jbc.pytree import Struct
 
 #: Doubling steps of `kalman_gain`: the error after k steps is of the order of
@@ -64,36 +62,27 @@ class LinearStateSpace(Struct):
         """Output dimension ``p``."""
         return self.C.shape[-2]
 
-    def validate(self) -> LinearStateSpace:
-        """Check shapes and values on the host; return ``self`` or raise ``ValueError``.
-
-        Every field must be a floating-point array with the shape above (the
-        same leading batch axes on all fields, if any) and, when concrete,
-        finite. Never call this inside jitted code (tracers skip the value
-        check only).
-        """
+    def __check_init__(self) -> None:
+        """Shapes as above (the same leading batch axes on every field, if any), floating dtype, finite values."""
         A = self.A
-        if getattr(A, "ndim", 0) < 2:
+        if np.ndim(A) < 2:
             raise ValueError(f"LinearStateSpace.A: expected shape [n, n], got {np.shape(A)}")
-        n = A.shape[-1]
-        batch = tuple(A.shape[:-2])
-        m = self.B.shape[-1] if getattr(self.B, "ndim", 0) >= 2 else None
-        p = self.C.shape[-2] if getattr(self.C, "ndim", 0) >= 2 else None
+        n = np.shape(A)[-1]
+        batch = tuple(np.shape(A)[:-2])
+        m = np.shape(self.B)[-1] if np.ndim(self.B) >= 2 else None
+        p = np.shape(self.C)[-2] if np.ndim(self.C) >= 2 else None
         expected = {"A": (n, n), "B": (n, m), "C": (p, n), "D": (p, m), "K": (n, p)}
         names = {"A": "[n, n]", "B": "[n, m]", "C": "[p, n]", "D": "[p, m]", "K": "[n, p]"}
         for name, shape in expected.items():
             value = getattr(self, name)
-            full = batch + shape
-            if None in shape or tuple(np.shape(value)) != full:
+            if None in shape or tuple(np.shape(value)) != batch + shape:
                 raise ValueError(f"LinearStateSpace.{name}: expected shape {names[name]} = "
                                  f"{batch + tuple(s if s is not None else '?' for s in shape)} "
                                  f"(n={n}, m={m}, p={p}), got {np.shape(value)}")
             if not jnp.issubdtype(jnp.result_type(value), jnp.floating):
                 raise ValueError(f"LinearStateSpace.{name}: expected a floating-point array, "
                                  f"got dtype {jnp.result_type(value)}")
-            if is_concrete(value) and not np.all(np.isfinite(np.asarray(value))):
-                raise ValueError(f"LinearStateSpace.{name}: expected finite values, got NaN or inf")
-        return self
+            check_array("LinearStateSpace", name, value)
 
 
 def simulate_states(model: LinearStateSpace, x0: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array]:

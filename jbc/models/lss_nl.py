@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import functools
 import json
-from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
@@ -149,7 +148,7 @@ def load_lss_nl(path) -> tuple[LssNl, dict]:
     except KeyError as err:
         raise ValueError(f"{where}: damaged model file (no array {err})") from None
     model = jax.tree_util.tree_unflatten(treedef, leaves)
-    model.linear.validate()
+    model.validate()  # built by tree_unflatten, which runs no checks
     return model, metadata
 
 

@@ -69,7 +69,6 @@ Cost: one QR of a ``[T - 2 i + 1, 2 i (m + p)]`` matrix dominates (for
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import partial
 
 import jax

@@ -7,8 +7,6 @@ through `jit` like any other parameter.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import jax
 import jax.numpy as jnp
 

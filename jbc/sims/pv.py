@@ -26,9 +26,7 @@ References:
 
 from __future__ import annotations
 
-import dataclasses
-import functools
-from dataclasses import dataclass, field
+from dataclasses import field
 from typing import Protocol
 
 import jax
@@ -37,7 +35,6 @@ import numpy as np
 
 from jbc import calendar
 from jbc._validation import check_range as _check_range
-from jbc._validation import is_concrete as _is_concrete
 from jbc.sims import solar
 from jbc.sims.solar import Perez, PoaIrradiance, SolarPosition
 from jbc.pytree import Struct
@@ -62,43 +59,26 @@ __all__ = [
 ]
 
 
-def _pytree_model(cls):
-    """Make ``cls`` a frozen dataclass and a pytree whose node type is ``cls`` itself.
-
-    Not `jax.tree_util.register_dataclass`: in jaxlib 0.10.2 the treedefs of two
-    different classes registered that way compare equal when their leaf
-    counts and static fields match, so a jit-cache lookup can run the program
-    compiled for one model class on the other (it happened with the sky
-    models). A keyed custom node compares the class. All fields are leaves.
-    """
-    cls = dataclass(frozen=True)(cls)
-    names = tuple(f.name for f in dataclasses.fields(cls))
-    jax.tree_util.register_pytree_with_keys(
-        cls,
-        lambda obj: (tuple((jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in names), None),
-        lambda _, children: cls(*children),
-        flatten_func=lambda obj: (tuple(getattr(obj, n) for n in names), None),
-    )
-    return cls
-
-
 # ---------------------------------------------------------------------------
 # Model interfaces
 # ---------------------------------------------------------------------------
 class DCModel(Protocol):
+    """DC power from plane-of-array irradiance and cell temperature; a `jbc.pytree.Struct` of parameters."""
+
     def dc_power_kw(self, poa_w_m2: jax.Array, t_cell_c: jax.Array) -> jax.Array: ...
-    def validate(self) -> "DCModel": ...
 
 
 class InverterModel(Protocol):
+    """AC power from DC power; a `jbc.pytree.Struct` of parameters."""
+
     def ac_power_kw(self, p_dc_kw: jax.Array) -> jax.Array: ...
-    def validate(self) -> "InverterModel": ...
 
 
 class CellTemperatureModel(Protocol):
+    """Cell temperature from irradiance, air temperature and wind; a `jbc.pytree.Struct` of parameters."""
+
     def cell_temperature_c(self, poa_w_m2: jax.Array, t_air_c: jax.Array,
                            wind_m_s: jax.Array) -> jax.Array: ...
-    def validate(self) -> "CellTemperatureModel": ...
 
 
 # ---------------------------------------------------------------------------
@@ -127,12 +107,11 @@ class PVWattsDC(Struct):
         return (self.pdc0_kw * poa_w_m2 * 1e-3 * (1.0 + self.gamma_pdc_per_k * (t_cell_c - self.t_ref_c))
                 * (1.0 - self.losses))
 
-    def validate(self) -> "PVWattsDC":
+    def __check_init__(self) -> None:
         _check_range("PVWattsDC", "pdc0_kw", self.pdc0_kw, 0.0, 1e6, lo_open=True)
         _check_range("PVWattsDC", "gamma_pdc_per_k", self.gamma_pdc_per_k, -0.02, 0.01)
         _check_range("PVWattsDC", "losses", self.losses, 0.0, 1.0, hi_open=True)
         _check_range("PVWattsDC", "t_ref_c", self.t_ref_c, -50.0, 100.0)
-        return self
 
 
 class SimpleDC(Struct):
@@ -153,10 +132,9 @@ class SimpleDC(Struct):
         del t_cell_c  # the Simple model has no temperature dependence
         return self.area_m2 * self.efficiency * poa_w_m2 * 1e-3
 
-    def validate(self) -> "SimpleDC":
+    def __check_init__(self) -> None:
         _check_range("SimpleDC", "area_m2", self.area_m2, 0.0, 1e6, lo_open=True)
         _check_range("SimpleDC", "efficiency", self.efficiency, 0.0, 1.0, lo_open=True)
-        return self
 
 
 # ---------------------------------------------------------------------------
@@ -185,13 +163,12 @@ class SapmTemperature(Struct):
         t_module = poa_w_m2 * jnp.exp(self.a + self.b * wind_m_s) + t_air_c
         return t_module + poa_w_m2 / self.irradiance_ref_w_m2 * self.delta_t_c
 
-    def validate(self) -> "SapmTemperature":
+    def __check_init__(self) -> None:
         _check_range("SapmTemperature", "a", self.a, -10.0, 0.0)
         _check_range("SapmTemperature", "b", self.b, -1.0, 0.0)
         _check_range("SapmTemperature", "delta_t_c", self.delta_t_c, 0.0, 30.0)
         _check_range("SapmTemperature", "irradiance_ref_w_m2", self.irradiance_ref_w_m2, 0.0, 2000.0,
                      lo_open=True)
-        return self
 
 
 class FaimanTemperature(Struct):
@@ -210,10 +187,9 @@ class FaimanTemperature(Struct):
     def cell_temperature_c(self, poa_w_m2, t_air_c, wind_m_s):
         return t_air_c + poa_w_m2 / (self.u0 + self.u1 * wind_m_s)
 
-    def validate(self) -> "FaimanTemperature":
+    def __check_init__(self) -> None:
         _check_range("FaimanTemperature", "u0", self.u0, 0.0, 500.0, lo_open=True)
         _check_range("FaimanTemperature", "u1", self.u1, 0.0, 500.0)
-        return self
 
 
 # ---------------------------------------------------------------------------
@@ -243,11 +219,10 @@ class PVWattsInverter(Struct):
             0.9858 * p_dc_kw - 0.0162 * p_dc_kw**2 / self.pdc0_kw - 0.0059 * self.pdc0_kw)
         return jnp.clip(p, 0.0, self.eta_inv_nom * self.pdc0_kw)
 
-    def validate(self) -> "PVWattsInverter":
+    def __check_init__(self) -> None:
         _check_range("PVWattsInverter", "pdc0_kw", self.pdc0_kw, 0.0, 1e6, lo_open=True)
         _check_range("PVWattsInverter", "eta_inv_nom", self.eta_inv_nom, 0.0, 1.0, lo_open=True)
         _check_range("PVWattsInverter", "eta_inv_ref", self.eta_inv_ref, 0.0, 1.0, lo_open=True)
-        return self
 
 
 class ConstantEfficiencyInverter(Struct):
@@ -258,9 +233,8 @@ class ConstantEfficiencyInverter(Struct):
     def ac_power_kw(self, p_dc_kw):
         return self.efficiency * jnp.maximum(p_dc_kw, 0.0)
 
-    def validate(self) -> "ConstantEfficiencyInverter":
+    def __check_init__(self) -> None:
         _check_range("ConstantEfficiencyInverter", "efficiency", self.efficiency, 0.0, 1.0, lo_open=True)
-        return self
 
 
 # ---------------------------------------------------------------------------
@@ -289,24 +263,17 @@ class PVSystem(Struct):
     inverter: InverterModel = field(default_factory=PVWattsInverter)
     albedo: jax.typing.ArrayLike = 0.2
 
-    def validate(self) -> "PVSystem":
-        """Check ranges of every leaf (skipping traced ones); returns ``self``.
-
-        Raises:
-          ValueError: naming the field and the admissible range.
-        """
+    def __check_init__(self) -> None:
+        """Ranges of the array's own leaves; each model has the methods of its role (its checks are its own)."""
         _check_range("PVSystem", "surface_tilt_deg", self.surface_tilt_deg, 0.0, 90.0)
         _check_range("PVSystem", "surface_azimuth_deg", self.surface_azimuth_deg, 0.0, 360.0)
         _check_range("PVSystem", "albedo", self.albedo, 0.0, 1.0)
-        for name in ("dc", "temperature", "inverter"):
+        for name, method, examples in (("dc", "dc_power_kw", "PVWattsDC, SimpleDC"),
+                                       ("temperature", "cell_temperature_c", "SapmTemperature, FaimanTemperature"),
+                                       ("inverter", "ac_power_kw", "PVWattsInverter, ConstantEfficiencyInverter")):
             model = getattr(self, name)
-            if not hasattr(model, "validate"):
-                raise ValueError(f"PVSystem.{name}: expected a model object, got {model!r}")
-            model.validate()
-        return self
-
-    def replace(self, **changes) -> "PVSystem":
-        return dataclasses.replace(self, **changes)
+            if not callable(getattr(model, method, None)):
+                raise ValueError(f"PVSystem.{name}: expected a model with {method} ({examples}), got {model!r}")
 
 
 #: The paper's array: 10.8 kWp on 58 m2 (18.6 % STC efficiency), south,
@@ -350,14 +317,15 @@ class PVOutput(Struct):
     p_ac_kw: jax.Array
 
 
-@functools.partial(jax.jit, static_argnames=("sky",))
+@jax.jit
 def pv_chain(system: PVSystem, position: SolarPosition, dni, ghi, dhi, t_air_c, wind_m_s,
              dni_extra, *, sky=Perez()) -> PVOutput:
     """Pure PV chain on arrays: POA -> cell temperature -> DC -> AC.
 
     No checks (call it inside ``jit``, ``vmap``, ``grad``); `pv_power` is the
     validated front door. Unbatched: ``vmap`` over systems, scenarios or
-    locations at the call site. Jitted with ``sky`` static.
+    locations at the call site. Jitted; ``sky`` is an ordinary argument (a
+    pytree without leaves whose class keys the compiled program).
 
     Args:
       system: `PVSystem` (scalar leaves).
@@ -379,7 +347,7 @@ def pv_chain(system: PVSystem, position: SolarPosition, dni, ghi, dhi, t_air_c, 
     return PVOutput(poa=poa, t_cell_c=t_cell, p_dc_kw=p_dc, p_ac_kw=system.inverter.ac_power_kw(p_dc))
 
 
-@functools.partial(jax.jit, static_argnames=("sky",))
+@jax.jit
 def pv_ac_power_kw(system: PVSystem, position: SolarPosition, dni, ghi, dhi, t_air_c, wind_m_s,
                    dni_extra, *, sky=Perez()) -> jax.Array:
     """AC power only, kW ``[T]``: `pv_chain` without the diagnostics.
@@ -396,9 +364,9 @@ def pv_power(system: PVSystem, weather, *, sky=Perez(), wind_m_s=None) -> jax.Ar
 
     The sun is placed at each interval's midpoint (`weather_solar_position`),
     ``dni``/``ghi``/``dhi`` come from the weather, cell temperature from
-    ``t_out`` and the wind. Jittable (``jax.jit(pv_power, static_argnames=
-    "sky")(system, weather)``) and vmappable over stacked systems or
-    locations; validation runs only on concrete inputs. Called outside
+    ``t_out`` and the wind. Jittable (``jax.jit(pv_power)(system, weather,
+    sky=HayDavies())``) and vmappable over stacked systems or locations;
+    validation runs only on concrete inputs. Called outside
     ``jit`` it runs its jitted stages (solar position, extraterrestrial
     irradiance, `pv_ac_power_kw`) as separate programs, which on CPU is about
     1.5x faster than one fused program (XLA:CPU recomputes intermediates that
@@ -408,8 +376,8 @@ def pv_power(system: PVSystem, weather, *, sky=Perez(), wind_m_s=None) -> jax.Ar
       system: `PVSystem`.
       weather: `jbc.sims.weather.Weather` ``[T]``.
       sky: sky diffuse model (`Perez` by default, as EnergyPlus; `HayDavies`
-        and `Isotropic` are smooth in ``dni``/``dhi``): static configuration,
-        not a pytree.
+        and `Isotropic` are smooth in ``dni``/``dhi``), a pytree without
+        leaves.
       wind_m_s: wind speed, m/s, scalar or ``[T]``; overrides the weather's
         wind and is required where ``weather.wind`` is ``None``.
 
@@ -423,8 +391,7 @@ def pv_power(system: PVSystem, weather, *, sky=Perez(), wind_m_s=None) -> jax.Ar
     if not isinstance(system, PVSystem):
         raise ValueError(f"pv_power: system: expected a PVSystem, got {type(system).__name__}")
     system.validate()
-    if _is_concrete(weather):
-        weather.validate()
+    weather.validate()
     if wind_m_s is None:
         if weather.wind is None:
             raise ValueError("pv_power: Weather.wind is None; pass wind_m_s= (a constant such as 1.0 m/s, "

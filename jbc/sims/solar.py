@@ -32,15 +32,12 @@ References:
 
 from __future__ import annotations
 
-import functools
-from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jbc import calendar
-from jbc._validation import is_concrete as _is_concrete
 from jbc.pytree import Struct
 
 __all__ = [
@@ -296,7 +293,7 @@ def solar_position(location, days, seconds, *, delta_t_s: float = 67.0,
 
 
 def _check_location(location) -> None:
-    if hasattr(location, "validate") and _is_concrete(location):
+    if hasattr(location, "validate"):
         location.validate()
 
 
@@ -449,14 +446,11 @@ def relative_airmass(apparent_zenith_deg):
     return jnp.where(up, am, 0.0)
 
 
-# Sky models are static configuration: frozen, hashable dataclasses (equality
-# includes the class), used as static arguments of jit. They are deliberately
-# not pytrees: in jaxlib 0.10.2 the treedefs of two different
-# `register_dataclass` classes with the same number of leaves and equal static
-# fields compare equal, so a treedef-keyed jit cache may run one model's
-# compiled code for another (seen here: HayDavies served Perez's program).
-@dataclass(frozen=True)
-class Isotropic:
+# Sky models are configuration without numbers: `Struct`s with no leaves. Passed
+# to jitted code as ordinary arguments, their class is the whole treedef, so
+# each model gets its own compiled program; they are also hashable (equal by
+# class), so they work as static arguments too.
+class Isotropic(Struct):
     """Isotropic sky: ``dhi (1 + cos beta) / 2`` (Liu and Jordan)."""
 
     needs_dni_extra = False
@@ -465,8 +459,7 @@ class Isotropic:
         return dhi * 0.5 * (1.0 + jnp.cos(tilt_rad))
 
 
-@dataclass(frozen=True)
-class HayDavies:
+class HayDavies(Struct):
     """Hay and Davies (1980): circumsolar share by the anisotropy index.
 
     ``AI = dni / dni_extra``, ``Rb = max(cos aoi, 0) / max(cos z, 0.01745)``,
@@ -497,8 +490,7 @@ _PEREZ_F2 = np.array([
     [0.264, -1.127, 0.131], [0.156, -1.377, 0.251]])
 
 
-@dataclass(frozen=True)
-class Perez:
+class Perez(Struct):
     """Perez et al. (1990) anisotropic sky, "allsitescomposite1990" coefficients.
 
     Sky clearness ``eps = ((dhi + dni)/dhi + k z^3) / (1 + k z^3)``
@@ -591,9 +583,8 @@ def poa_irradiance(surface_tilt_deg, surface_azimuth_deg, position: SolarPositio
         W/m2, ``[T]``.
       dni_extra: extraterrestrial normal irradiance, W/m2 ``[T]``; required by
         `HayDavies` and `Perez`.
-      sky: the sky diffuse model, an object (not a string): static
-        configuration, hashable, not a pytree; to pass one through your own
-        ``jax.jit``, mark it static (``static_argnames="sky"``) or close over it.
+      sky: the sky diffuse model, an object (not a string): a pytree without
+        leaves, passed through ``jax.jit`` as an ordinary argument.
       albedo: ground reflectance, [0, 1].
 
     Returns:
@@ -613,7 +604,7 @@ def poa_irradiance(surface_tilt_deg, surface_azimuth_deg, position: SolarPositio
                            dni_extra, sky, albedo)
 
 
-@functools.partial(jax.jit, static_argnames=("sky",))
+@jax.jit
 def _poa_irradiance(surface_tilt_deg, surface_azimuth_deg, position, dni, ghi, dhi, dni_extra, sky,
                     albedo) -> PoaIrradiance:
     tilt = jnp.deg2rad(surface_tilt_deg)

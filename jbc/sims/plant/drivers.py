@@ -17,7 +17,7 @@ powers are its means, ``t_out`` and ``rh`` the values at ``t_n``.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import field
 
 import jax
 import jax.numpy as jnp
@@ -100,8 +100,7 @@ class Drivers(Struct):
 def _checked_weather(weather):
     if not hasattr(weather, "resample") or not hasattr(weather, "t_out"):
         raise ValueError(f"make_drivers: weather: expected a jbc.sims.weather.Weather, got {type(weather).__name__}")
-    if not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(weather)):
-        weather.validate()
+    weather.validate()
     if not (weather.step_s % PLANT_STEP_S == 0 or PLANT_STEP_S % weather.step_s == 0):
         raise ValueError(f"make_drivers: weather step {weather.step_s} s must divide or be a multiple of "
                          f"{PLANT_STEP_S:g} s")

@@ -15,8 +15,6 @@ and the sum of the absolute flows; kW).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import jax
 import jax.numpy as jnp
 

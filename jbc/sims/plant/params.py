@@ -27,12 +27,13 @@ supply temperature MAE 1.25 K.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import field
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jbc._validation import check_array
 from jbc.sims import pv as _pv
 from jbc.pytree import Struct
 
@@ -50,6 +51,22 @@ def _a(x) -> jax.Array:
 
 def _per_zone(day, night) -> np.ndarray:
     return np.where(_DAY, day, night).astype(np.float64)
+
+
+#: Shapes of the array leaves of the parts (the rest are scalars) and the leaves that may be negative.
+_SHAPES = {**{n: (8,) for n in ("c_air_j_per_k", "c_mass_j_per_k", "h_inf_w_per_k", "h_win_w_per_k",
+                               "h_opaque_w_per_k", "h_air_mass_w_per_k", "window_area_m2", "window_azimuth_deg",
+                               "floor_area_m2", "daylit", "ua_w_per_k", "fan_w")},
+           "h_day_night_w_per_k": (4,), "h_floor_w_per_k": (6,), "opaque_aperture_m2": (8, 3),
+           "cap_coef": (3,), "pow_coef": (3,), "ua_node_w_per_k": (4,), "peak_draw_m3_s": (4,)}
+_SIGNED = {"cap_coef", "pow_coef", "t_undisturbed_c", "t_ambient_c"}
+
+
+def _check_part(part: Struct) -> None:
+    """Every leaf of a part of `PlantParams`: its `_SHAPES` shape (else a scalar), finite, >= 0 unless `_SIGNED`."""
+    for f in dataclasses.fields(part):
+        check_array(type(part).__name__, f.name, getattr(part, f.name), _SHAPES.get(f.name, ()),
+                    nonnegative=f.name not in _SIGNED)
 
 
 class EnvelopeParams(Struct):
@@ -97,6 +114,9 @@ class EnvelopeParams(Struct):
     opaque_aperture_m2: jax.Array
     solar_to_mass: jax.Array
 
+    def __check_init__(self) -> None:
+        _check_part(self)
+
 
 class GainParams(Struct):
     """Internal gains (`jbc.sims.plant.loads` holds the schedules).
@@ -127,6 +147,9 @@ class GainParams(Struct):
     daylight_cut: jax.Array
     daylight_ghi_w_m2: jax.Array
 
+    def __check_init__(self) -> None:
+        _check_part(self)
+
 
 class FanCoilParams(Struct):
     """Fan coils, one per zone.
@@ -145,6 +168,9 @@ class FanCoilParams(Struct):
     band_on_k: jax.Array
     band_off_k: jax.Array
 
+    def __check_init__(self) -> None:
+        _check_part(self)
+
 
 class LoopParams(Struct):
     """The hot-water heating loop.
@@ -161,6 +187,9 @@ class LoopParams(Struct):
     flow_kg_s: jax.Array
     pump_w: jax.Array
     pump_heat: jax.Array
+
+    def __check_init__(self) -> None:
+        _check_part(self)
 
 
 class HeatPumpParams(Struct):
@@ -186,6 +215,9 @@ class HeatPumpParams(Struct):
     t_ref_k: jax.Array
     borehole_pump_w: jax.Array
 
+    def __check_init__(self) -> None:
+        _check_part(self)
+
 
 class GroundParams(Struct):
     """Borehole field as one slow node: ``C dT/dt = H (T_undisturbed - T) - Q_extract``.
@@ -201,6 +233,9 @@ class GroundParams(Struct):
     t_undisturbed_c: jax.Array
     c_j_per_k: jax.Array
     h_w_per_k: jax.Array
+
+    def __check_init__(self) -> None:
+        _check_part(self)
 
 
 class TankParams(Struct):
@@ -243,13 +278,22 @@ class TankParams(Struct):
     draw_target_c: jax.Array
     dhw_pump_w: jax.Array
 
+    def __check_init__(self) -> None:
+        _check_part(self)
+
 
 class PlantParams(Struct):
     """All plant parameters (a pytree; ``vmap`` over stacked instances).
 
+    Each part checks its leaves when it is built (shape, finite, >= 0 but
+    for the curve coefficients and the two ambient temperatures; an object
+    with a traced leaf is not checked); ``validate()`` runs every part's
+    check again, e.g. after a ``tree_map``.
+
     Attributes:
       envelope, gains, fan_coils, loop, heat_pump, ground, tanks: the parts.
-      pv: the PV system (`jbc.sims.pv.PVSystem`).
+      pv: the PV system (`jbc.sims.pv.PVSystem`), or ``None`` where the
+        drivers already hold the PV power (the plant step never reads it).
       switch_width_k: static. 0 (default): the fan-coil thermostats switch
         exactly. > 0: each is replaced by its mean duty cycle, a logistic of
         this width (K) around the middle of its band (a proportional
@@ -267,40 +311,10 @@ class PlantParams(Struct):
     pv: _pv.PVSystem
     switch_width_k: float = field(default=0.0, metadata=_STATIC)
 
-    def replace(self, **changes) -> "PlantParams":
-        return dataclasses.replace(self, **changes)
-
-    def validate(self) -> "PlantParams":
-        """Check shapes, finiteness and signs of every numeric leaf; returns ``self``.
-
-        Host-side: traced leaves (under ``jit``/``grad``) are skipped. Raises
-        ``ValueError`` naming the field and what was expected.
-        """
-        for part in ("envelope", "gains", "fan_coils", "loop", "heat_pump", "ground", "tanks"):
-            obj = getattr(self, part)
-            for f in dataclasses.fields(obj):
-                v = getattr(obj, f.name)
-                if isinstance(v, jax.core.Tracer):
-                    continue
-                a = np.asarray(v, dtype=np.float64)
-                want = _SHAPES.get(f.name, ())
-                if a.shape != want:
-                    raise ValueError(f"PlantParams.{part}.{f.name}: expected shape {list(want)}, got {list(a.shape)}")
-                if not np.all(np.isfinite(a)):
-                    raise ValueError(f"PlantParams.{part}.{f.name}: expected finite values, got {a}")
-                if f.name not in _SIGNED and np.any(a < 0):
-                    raise ValueError(f"PlantParams.{part}.{f.name}: expected values >= 0, got {a}")
+    def __check_init__(self) -> None:
+        """The static switch width; each part checks its own leaves (`validate` runs them all)."""
         if not (isinstance(self.switch_width_k, (int, float)) and self.switch_width_k >= 0):
             raise ValueError(f"PlantParams.switch_width_k: expected a float >= 0, got {self.switch_width_k!r}")
-        return self
-
-
-_SHAPES = {**{n: (8,) for n in ("c_air_j_per_k", "c_mass_j_per_k", "h_inf_w_per_k", "h_win_w_per_k",
-                               "h_opaque_w_per_k", "h_air_mass_w_per_k", "window_area_m2", "window_azimuth_deg",
-                               "floor_area_m2", "daylit", "ua_w_per_k", "fan_w")},
-           "h_day_night_w_per_k": (4,), "h_floor_w_per_k": (6,), "opaque_aperture_m2": (8, 3),
-           "cap_coef": (3,), "pow_coef": (3,), "ua_node_w_per_k": (4,), "peak_draw_m3_s": (4,)}
-_SIGNED = {"cap_coef", "pow_coef", "t_undisturbed_c", "t_ambient_c"}
 
 
 def _envelope() -> EnvelopeParams:

@@ -9,13 +9,13 @@ seconds. Irradiances (``ghi``, ``dni``, ``dhi``, W/m2) are interval means,
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import field
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jbc import calendar
+from jbc._validation import check_range
 from jbc.pytree import Struct
 
 _STATIC = dict(static=True)
@@ -49,16 +49,12 @@ class Location(Struct):
     utc_offset_h: float = field(default=0.0, metadata=_STATIC)
     name: str = field(default="", metadata=_STATIC)
 
-    def validate(self) -> "Location":
-        """Check ranges; returns ``self``. Raises ``ValueError`` naming the field."""
-        for name, lo, hi in (("latitude_deg", -90, 90), ("longitude_deg", -180, 180),
-                             ("elevation_m", -500, 9000)):
-            v = np.asarray(getattr(self, name), dtype=np.float64)
-            if not np.all(np.isfinite(v)) or np.any(v < lo) or np.any(v > hi):
-                raise ValueError(f"Location.{name}: expected values in [{lo}, {hi}], got {v}")
-        if not -14 <= self.utc_offset_h <= 14:
-            raise ValueError(f"Location.utc_offset_h: expected hours in [-14, 14], got {self.utc_offset_h}")
-        return self
+    def __check_init__(self) -> None:
+        """Coordinates in range; the UTC offset in [-14, 14] h."""
+        check_range("Location", "latitude_deg", self.latitude_deg, -90, 90)
+        check_range("Location", "longitude_deg", self.longitude_deg, -180, 180)
+        check_range("Location", "elevation_m", self.elevation_m, -500, 9000)
+        check_range("Location", "utc_offset_h", self.utc_offset_h, -14, 14)
 
 
 #: The paper's site: the Barcelona El Prat weather station of the IWEC file.
@@ -77,6 +73,10 @@ class Weather(Struct, calendar.UniformTimeAxis):
       location: the site (`Location`).
       start_s: UTC POSIX time of the first sample (static).
       step_s: grid step in seconds (static).
+
+    Checked when built outside tracing (`jbc.pytree.Struct`): one length
+    ``T >= 1``, finite values within `RANGES`; a ``ValueError`` names the
+    field and the first bad sample.
     """
 
     ghi: jax.Array
@@ -104,13 +104,13 @@ class Weather(Struct, calendar.UniformTimeAxis):
         return {k: getattr(self, k) for k in SERIES_FIELDS if getattr(self, k) is not None}
 
     # -- checks ------------------------------------------------------------
-    def validate(self) -> "Weather":
-        """Check shapes, finiteness and ranges; returns ``self``.
+    def __check_init__(self) -> None:
+        """The grid, a `Location`, and each series ``[T]``: one length, finite, in `RANGES`.
 
-        Raises ``ValueError`` naming the field and the first bad sample.
-        Call on concrete arrays only (not inside ``jit``).
+        Messages name the field and the first bad sample with its local time.
         """
-        self.location.validate()
+        if not isinstance(self.location, Location):
+            raise ValueError(f"Weather.location: expected a Location, got {type(self.location).__name__}")
         if not (self.step_s > 0 and np.isfinite(self.step_s)):
             raise ValueError(f"Weather.step_s: expected a positive number of seconds, got {self.step_s}")
         if not np.isfinite(self.start_s):
@@ -136,8 +136,7 @@ class Weather(Struct, calendar.UniformTimeAxis):
                     f"Weather.{name}: sample {i} ({self.datetimes()[i]}) is {a[i]} {UNITS[name]}, "
                     f"outside the admissible [{lo}, {hi}]")
         if n == 0:
-            raise ValueError("Weather: expected at least one sample, got 0")
-        return self
+            raise ValueError("Weather.t_out: expected at least one sample, got 0")
 
     # -- slicing -----------------------------------------------------------
     def isel(self, start: int, stop: int) -> "Weather":

@@ -103,7 +103,7 @@ def run_energyplus(idf: Path, epw: Path, case: Case, *, progress: bool = False) 
 
     with EnergyPlusPlant(idf) as ep:
         t0 = time.perf_counter()
-        ep.reset(case.start, case.days, epw, u_warmup=case.u[0])
+        ep.open_run(case.start, case.days, epw, u_warmup=case.u[0])
         t_reset = time.perf_counter() - t0
         if ep.start_s != case.drivers.start_s - case.drivers.step_s:
             raise AssertionError("EnergyPlus and the JAX drivers start at different times")

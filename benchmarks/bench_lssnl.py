@@ -3,7 +3,7 @@
     python benchmarks/bench_lssnl.py [--points 4000] [--repeats 5]
 
 Data: the paper's LSS-NL training sets on the JAX plant
-(`jbc.sims.datasets.lssnl_training_set`, seeds 1-5, ``--points`` each; not
+(`jbc.experiments.datasets.lssnl_training_set`, seeds 1-5, ``--points`` each; not
 timed). Timed after compile, medians of ``--repeats``:
 
 - jbc: `jbc.models.lss_nl.fit_arrays` (standardise, N4SID order 8 with 20
@@ -73,7 +73,7 @@ def main(argv=None):
     from jbc.models.lss_nl import fit_arrays, training_arrays
     from jbc.models.n4sid import n4sid
     from jbc.models.scaling import fit_standardizer
-    from jbc.sims import datasets
+    from jbc.experiments import datasets
 
     sets = [training_arrays(datasets.lssnl_training_set(args.points, s, progress=False).trajectory)
             for s in range(1, 6)]

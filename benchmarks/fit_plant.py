@@ -3,27 +3,23 @@
     python benchmarks/fit_plant.py [--iters 50] [--lr 0.03] [--width 0.2]
         [--fit trace|RUN_energyplus.h5 ...] [--check trace|RUN_energyplus.h5 ...]
 
-Drives the JAX plant (the IDF values with the EnergyPlus PV, thermostats
-relaxed to their mean duty cycle, a 0.2 K logistic, so that averages are
-differentiable: `PlantParams.switch_width_k`) with the controls and weather
-of each EnergyPlus run to fit (default: the shared trace
-``traces/rb20_febmar_iwec.npz``, RB 20, IWEC, Feb-Mar 2017; or trajectories
-that ``jbc compare-plants`` wrote, ``*_energyplus.h5``), and fits
-log-multipliers of the IDF values with ``optax.adam``:
+A thin caller of `jbc.experiments.calibration`: it loads the EnergyPlus
+runs to fit (default: the shared trace ``traces/rb20_febmar_iwec.npz``, RB
+20, IWEC, Feb-Mar 2017; or trajectories that ``jbc compare-plants`` wrote,
+``*_energyplus.h5``), fits the log-multipliers of the IDF values
+(`jbc.experiments.calibration.MULTIPLIERS`: infiltration, window U, window
+shading factor, fan-coil UA, mass capacity, air-mass coupling, the borehole
+node's capacity and conductance) with `calibrate` (Adam, thermostats relaxed
+to ``--width`` K, the loss of `jbc.experiments.calibration.LossScales`,
+runs averaged under ``vmap``), then re-runs every fitted and ``--check`` run
+with exact switching (`score_runs`), before (``FITTED`` now in the package)
+and after, and prints the fidelity tables and the multipliers to put in
+``jbc/sims/plant/params.py`` (``FITTED``); see BENCHMARKS.md for the command
+that produced the shipped values.
 
-- infiltration, window U, window shading factor, fan-coil UA, mass
-  capacity, air-mass coupling (the envelope and terminal units), and
-- the borehole node's capacity and conductance.
-
-Loss (each term scaled by a tolerance): hourly-mean zone temperatures
-(0.2 K), daily fan-coil heat (0.5 kW), its mean profile by hour of day
-(0.5 kW), daily thermal electricity (0.2 kW), daily source temperature
-against the one implied by the trace's COP (0.3 K). Each run's terms are
-averaged over the runs. It then re-runs every fitted and ``--check`` run
-with exact switching, before (``FITTED`` now in the package) and after,
-and prints the fidelity table and the multipliers to put in
-``jbc/sims/plant/params.py`` (``FITTED``); see BENCHMARKS.md for the
-command that produced the shipped values.
+The fitted runs are replayed together, so they need equal lengths: runs of
+different lengths are fitted on their first common whole days (a note says
+so); the scores always cover whole runs.
 
 Needs ``../shared/energym`` and optax.
 """
@@ -31,141 +27,57 @@ Needs ``../shared/energym`` and optax.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
-import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-import optax
-from scipy.optimize import brentq
 
+from jbc import signals
+from jbc.experiments import calibration as cal
 from jbc.sims import plant
-from jbc.sims.plant import fidelity, heatpump
+from jbc.sims.plant import fidelity
 from jbc.sims.plant import params as P
 from jbc.sims.weather import read_epw
 
 ENERGYM = Path(os.environ.get("JBC_SHARED", Path(__file__).resolve().parents[2] / "shared")) / "energym"
-NAMES = ("infiltration", "window_u", "f_shade", "fan_coil_ua", "mass_capacity", "air_mass_coupling",
-         "ground_c", "ground_h")
+NAMES = cal.MULTIPLIERS
+BLOCKS_PER_DAY = 96
 
 
-def source_temperature_from_cop(q_hp_w, p_hp_w, t_return, running, hp) -> np.ndarray:
-    """Source inlet temperature implied by each block's COP and return temperature (NaN when off)."""
-    q, p, t_ret = np.asarray(q_hp_w), np.asarray(p_hp_w), np.asarray(t_return)
-    out = np.full(q.shape, np.nan)
-    for i in np.flatnonzero((p > 100.0) & running):
-        ratio = q[i] / p[i]
-        g = lambda t_src: float(heatpump.cop(hp, t_ret[i], t_src)) - ratio  # noqa: E731
-        try:
-            out[i] = brentq(g, -5.0, 30.0)
-        except ValueError:
-            pass
-    return out
-
-
-def apply(base: P.PlantParams, theta: dict) -> P.PlantParams:
-    return P.scale(base, {k: jnp.exp(v) for k, v in theta.items()})
-
-
-def daily(x, per_day=96):
-    return x[: x.shape[0] // per_day * per_day].reshape(-1, per_day).mean(axis=1)
-
-
-@dataclasses.dataclass
-class Run:
-    """One EnergyPlus run to fit or check: its controls, period, weather and reference signals."""
-
-    name: str
-    u_c: np.ndarray          # [K, 9]
-    start_s: float           # UTC POSIX start of the first block
-    ref: object              # 15-minute Trajectory in jbc channels (t_zone_*, p_th, p_el, p_pv, t_supply)
-    t_zone_h: np.ndarray     # [K/4, 8] hourly-mean zone temperatures, degC
-    q_fc_kw: np.ndarray      # [K] fan-coil heat, kW
-    p_th_kw: np.ndarray      # [K]
-    q_hp_w: np.ndarray
-    p_hp_w: np.ndarray
-    t_return: np.ndarray
-    running: np.ndarray      # [K] bool, heat pump running with flow
-
-
-def run_from_trace(path) -> Run:
+def reference_from_trace(path) -> signals.Trajectory:
+    """An EnergyPlus trace as a 15-minute reference: controls, the scored channels and the loss's channels."""
     tr = fidelity.load_trace(path)
     c = tr.channels
-    ref = fidelity.trace_trajectory(tr)
-    t_zone_h = np.stack([c[f"Z0{j}_T_mean"].reshape(-1, 4).mean(1) for j in range(1, 9)], 1)
-    return Run(Path(path).stem, tr.u_c, float(ref.start_s - plant.CONTROL_STEP_S), ref, t_zone_h,
-               c["Pw_fancoil_heat"] / 1e3, c["P_th"] / 1e3, c["Pw_HP_heat"], c["HVAC_Pw_HP"], c["Bd_T_HP_return"],
-               c["Bd_Fl_HP"] > 0.5)
+    scored = fidelity.trace_trajectory(tr)
+    extra = {**{f"t_zone_mean_{j}": (c[f"Z0{j}_T_mean"], "degC") for j in range(1, 9)},
+             cal.FAN_COIL_TOTAL: (c["Pw_fancoil_heat"] * 1e-3, "kW"),
+             "q_hp": (c["Pw_HP_heat"] * 1e-3, "kW"), "p_hp": (c["HVAC_Pw_HP"] * 1e-3, "kW"),
+             "t_return": (c["Bd_T_HP_return"], "degC"),
+             "hp_enabled_frac": ((c["Bd_Fl_HP"] > 0.5).astype(np.float64), "1")}
+    values = np.concatenate([tr.u_c, np.asarray(scored.values), np.stack([v for v, _ in extra.values()], 1)], 1)
+    return signals.Trajectory(values, signals.CONTROLS + scored.channels + tuple(extra),
+                              ("degC",) * 9 + scored.units + tuple(u for _, u in extra.values()),
+                              scored.start_s, scored.step_s, scored.utc_offset_h)
 
 
-def run_from_trajectory(path) -> Run:
-    from jbc.signals import Trajectory
-
-    tr = Trajectory.from_hdf5(path)
-    v = lambda n: np.asarray(tr[n])  # noqa: E731
-    k = tr.n_steps // 4 * 4
-    t_zone_h = np.stack([v(f"t_zone_mean_{j}")[:k].reshape(-1, 4).mean(1) for j in range(1, 9)], 1)
-    name = f"{Path(path).parent.name}/{Path(path).stem.removesuffix('_energyplus')}"
-    return Run(name, np.asarray(tr.array(plant.PLANT_CHANNELS[:9])), float(tr.start_s - tr.step_s), tr,
-               t_zone_h, sum(v(f"q_fc_{j}") for j in range(1, 9)), v("p_th"), v("q_hp") * 1e3, v("p_hp") * 1e3,
-               v("t_return"), v("hp_enabled_frac") > 0.5)
-
-
-def load_run(spec: str) -> Run:
+def load_reference(spec: str) -> tuple[str, signals.Trajectory]:
+    """``(name, reference)``: ``trace`` (the shared trace) or a ``*_energyplus.h5`` of ``jbc compare-plants``."""
     if spec == "trace":
-        return run_from_trace(ENERGYM / "traces" / "rb20_febmar_iwec.npz")
-    return run_from_trajectory(spec)
+        path = ENERGYM / "traces" / "rb20_febmar_iwec.npz"
+        return path.stem, reference_from_trace(path)
+    path = Path(spec)
+    return f"{path.parent.name}/{path.stem.removesuffix('_energyplus')}", signals.Trajectory.from_hdf5(path)
 
 
-def run_data(run: Run, base: P.PlantParams, weather) -> dict:
-    """Everything one run's loss reads, as arrays (closing over them would make XLA fold them)."""
-    k = run.u_c.shape[0]
-    # one warm-up day before the run; solar through windows is linear in f_shade, so split it out
-    w = weather.between(run.start_s - 86400.0, run.start_s + k * plant.CONTROL_STEP_S)
-    d_full = plant.make_drivers(base, w)
-    e0 = dataclasses.replace(base.envelope, f_shade=jnp.zeros_like(base.envelope.f_shade))
-    q_win = d_full.q_solar_w - plant.make_drivers(base.replace(envelope=e0), w).q_solar_w
-    main_d = d_full.isel(480, 480 + 5 * k)
-    warm_d = d_full.isel(480, 960).tile(7)
-    t_src = source_temperature_from_cop(run.q_hp_w, run.p_hp_w, run.t_return, run.running, base.heat_pump)
-    ok = np.isfinite(t_src)
-    src_day = np.array([np.nanmean(t_src[i:i + 96]) if ok[i:i + 96].any() else np.nan for i in range(0, k, 96)])
-    src_mask = np.isfinite(src_day)
-    return dict(warm_d=warm_d, main_d=main_d, q_win_warm=jnp.concatenate([q_win[480:960]] * 7),
-                q_win_main=q_win[480:480 + 5 * k], u_warm=np.repeat(run.u_c[:1], 96 * 7, axis=0), u_main=run.u_c,
-                t_zone_h=run.t_zone_h, q_fc_day=daily(run.q_fc_kw), q_fc_prof=run.q_fc_kw.reshape(-1, 96).mean(0),
-                p_th_day=daily(run.p_th_kw), src_day=np.where(src_mask, src_day, 0.0),
-                src_mask=src_mask.astype(float))
-
-
-def run_loss(theta, base, D):
-    p = apply(base, theta)
-    f = jnp.exp(theta["f_shade"])
-    dw = dataclasses.replace(D["warm_d"], q_solar_w=D["warm_d"].q_solar_w + (f - 1.0) * D["q_win_warm"])
-    dm = dataclasses.replace(D["main_d"], q_solar_w=D["main_d"].q_solar_w + (f - 1.0) * D["q_win_main"])
-    s, _ = plant.simulate(p, plant.initial_state(p), D["u_warm"], dw)
-    _, traj = plant.simulate(p, s, D["u_main"], dm)
-    tz = jnp.stack([traj[f"t_zone_mean_{j}"] for j in range(1, 9)], 1)
-    tz = tz[: tz.shape[0] // 4 * 4].reshape(-1, 4, 8).mean(1)
-    qfc = sum(traj[f"q_fc_{j}"] for j in range(1, 9))
-    mask = D["src_mask"]
-    return dict(
-        zones=jnp.mean((tz - D["t_zone_h"]) ** 2) / 0.2**2,
-        fan_coil_day=jnp.mean((daily(qfc) - D["q_fc_day"]) ** 2) / 0.5**2,
-        fan_coil_profile=jnp.mean((qfc.reshape(-1, 96).mean(0) - D["q_fc_prof"]) ** 2) / 0.5**2,
-        p_th_day=jnp.mean((daily(traj["p_th"]) - D["p_th_day"]) ** 2) / 0.2**2,
-        source=jnp.sum(mask * (daily(traj["t_source"]) - D["src_day"]) ** 2) / jnp.maximum(jnp.sum(mask), 1.0)
-        / 0.3**2,
-    )
-
-
-def fidelity_rows(params, runs, weather) -> dict:
-    sim = jax.jit(plant.simulate)
-    return {r.name: fidelity.plant_errors(fidelity.run_open_loop(params, r.u_c, weather, r.start_s, simulate_fn=sim),
-                                          r.ref) for r in runs}
+def common_days(refs: dict) -> dict:
+    """The references cropped to their shortest whole-day length (a note when any is cropped)."""
+    k = min(r.n_steps for r in refs.values()) // BLOCKS_PER_DAY * BLOCKS_PER_DAY
+    if any(r.n_steps != k for r in refs.values()):
+        print(f"note: fitting the first {k // BLOCKS_PER_DAY} days of each run (runs of "
+              f"{sorted({r.n_steps // BLOCKS_PER_DAY for r in refs.values()})} days; vmapped runs need "
+              f"equal lengths); scores cover the whole runs", flush=True)
+    return {n: r.isel(0, k) for n, r in refs.items()}
 
 
 def main(argv=None):
@@ -184,41 +96,28 @@ def main(argv=None):
     from jbc.eval.plant_comparison import format_comparison_table
 
     weather = read_epw(args.epw)
-    base = P._base().replace(pv=plant.energyplus_params().pv, switch_width_k=args.width)
-    fit_runs = [load_run(s) for s in args.fit]
-    check_runs = [load_run(s) for s in args.check]
-    if len({r.name for r in fit_runs + check_runs}) < len(fit_runs + check_runs):
+    base = P._base().replace(pv=plant.energyplus_params().pv)  # the IDF values, EnergyPlus' PV
+    fit_refs = dict(load_reference(s) for s in args.fit)
+    check_refs = dict(load_reference(s) for s in args.check)
+    if len(fit_refs) + len(check_refs) < len(args.fit) + len(args.check) or set(fit_refs) & set(check_refs):
         raise ValueError("two runs share a name (folder/stem): rename one")
-    data = [run_data(r, base, weather) for r in fit_runs]
 
-    def loss(theta, base, data):
-        per_run = [run_loss(theta, base, D) for D in data]
-        terms = {k: sum(t[k] for t in per_run) / len(per_run) for k in per_run[0]}
-        return sum(terms.values()), terms
+    result = cal.calibrate(base, list(common_days(fit_refs).values()), weather, names=NAMES,
+                           initial=P.FITTED if args.warm_start else None, steps=args.iters,
+                           learning_rate=args.lr, width_k=args.width, progress=True)
+    for it in [*range(0, args.iters, 5), args.iters]:
+        terms = "  ".join(f"{k} {v[it]:.3f}" for k, v in result.term_history.items())
+        print(f"iter {it:3d}  loss {result.loss_history[it]:8.3f}  {terms}")
+    print(f"({result.wall_time_s:.0f} s, compilation included)")
 
-    theta = {n: jnp.log(jnp.asarray(P.FITTED[n])) if args.warm_start else jnp.asarray(0.0) for n in NAMES}
-    opt = optax.adam(args.lr)
-    state = opt.init(theta)
-    vg = jax.jit(jax.value_and_grad(loss, has_aux=True))
-    t0 = time.time()
-    for it in range(args.iters):
-        (val, terms), g = vg(theta, base, data)
-        upd, state = opt.update(g, state)
-        theta = optax.apply_updates(theta, upd)
-        if it % 5 == 0 or it == args.iters - 1:
-            print(f"iter {it:3d}  loss {float(val):8.3f}  " + "  ".join(f"{k} {float(v):.3f}" for k, v in terms.items())
-                  + f"  ({time.time() - t0:.0f} s)", flush=True)
-
-    mult = {n: float(np.exp(theta[n])) for n in NAMES}
+    mult = result.multipliers
     print("\nmultipliers:", {n: round(v, 4) for n, v in mult.items()})
-    exact = base.replace(switch_width_k=0.0)
-    before = fidelity_rows(P.scale(exact, P.FITTED), fit_runs + check_runs, weather)
-    after = fidelity_rows(apply(exact, {n: jnp.log(v) for n, v in mult.items()}), fit_runs + check_runs, weather)
-    label = lambda n: n + (" (fitted)" if n in {r.name for r in fit_runs} else " (held out)")  # noqa: E731
-    print(format_comparison_table({label(n): m for n, m in before.items()},
-                                  title="\nBefore (FITTED in the package), exact switching"))
-    print(format_comparison_table({label(n): m for n, m in after.items()},
-                                  title="\nAfter this fit, exact switching"))
+    runs = {**{f"{n} (fitted)": r for n, r in fit_refs.items()},
+            **{f"{n} (held out)": r for n, r in check_refs.items()}}
+    before = cal.score_runs(P.scale(base, P.FITTED), runs, weather)
+    after = cal.score_runs(result.params, runs, weather)
+    print(format_comparison_table(before, title="\nBefore (FITTED in the package), exact switching"))
+    print(format_comparison_table(after, title="\nAfter this fit, exact switching"))
     return mult, before, after
 
 

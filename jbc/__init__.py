@@ -5,32 +5,76 @@ its data, and model-predictive control, after Schubnel et al. (2020),
 "State space models for building control: how deep should you go?".
 The library never changes JAX's configuration: turn float64 on in your
 entry point (``jax.config.update("jax_enable_x64", True)``).
+
+One door per role: a `Plant` (`JaxPlant`, `jbc.sims.energyplus.EnergyPlusPlant`),
+a `Predictor` (`LssNl`), a `Controller` (`RuleBased`), one closed loop
+(`run_closed_loop`, and `rollout` as a pure scan). Subpackages: `sims`,
+`models`, `control`, `eval`, `experiments`. This file only re-exports.
 """
 
 from jbc.signals import CHANNELS, CONTROLS, DISTURBANCES, MODEL_INPUTS, OUTPUTS, Trajectory
+from jbc.pytree import Struct, static_field
+from jbc.constraints import SAFE_ACTION, AdmissibleSet, check_controls
+from jbc.sims.interface import Episode, Plant
+from jbc.sims.plant import JaxPlant, PlantParams, default_params, energyplus_params
 from jbc.sims.pv import ENERGYPLUS_PV, PAPER_PV, PVSystem, pv_power
 from jbc.sims.solar import poa_irradiance, solar_position
 from jbc.sims.weather import BARCELONA, Location, Weather, read_epw, synthetic_weather, write_epw
+from jbc.models import LssNl, Predictor, fit_lss_nl, load_lss_nl, save_lss_nl
+from jbc.control import (RULE_BASED, ClosedLoopResult, Controller, HeatingCurve, RuleBased, Status, StepInfo,
+                         rollout, rule_based, run_closed_loop)
+from jbc.eval import ControlKPIs, ForecastErrors, control_kpis, evaluate_models, forecast_errors
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "AdmissibleSet",
     "BARCELONA",
     "CHANNELS",
     "CONTROLS",
+    "ClosedLoopResult",
+    "ControlKPIs",
+    "Controller",
     "DISTURBANCES",
     "ENERGYPLUS_PV",
+    "Episode",
+    "ForecastErrors",
+    "HeatingCurve",
+    "JaxPlant",
     "Location",
+    "LssNl",
     "MODEL_INPUTS",
     "OUTPUTS",
     "PAPER_PV",
     "PVSystem",
+    "Plant",
+    "PlantParams",
+    "Predictor",
+    "RULE_BASED",
+    "RuleBased",
+    "SAFE_ACTION",
+    "Status",
+    "StepInfo",
+    "Struct",
     "Trajectory",
     "Weather",
+    "check_controls",
+    "control_kpis",
+    "default_params",
+    "energyplus_params",
+    "evaluate_models",
+    "fit_lss_nl",
+    "forecast_errors",
+    "load_lss_nl",
     "poa_irradiance",
     "pv_power",
     "read_epw",
+    "rollout",
+    "rule_based",
+    "run_closed_loop",
+    "save_lss_nl",
     "solar_position",
+    "static_field",
     "synthetic_weather",
     "write_epw",
 ]

@@ -35,7 +35,7 @@ def open_checked(path, where: str, fmt: str | None = None, max_version: int = 1,
     Args:
       where: prefix of error messages (the reader's name).
       fmt, max_version: see `check_format`.
-      what: what writes this format, for the error message (e.g. ``"jbc.sims.datasets.save_dataset"``).
+      what: what writes this format, for the error message (e.g. ``"jbc.experiments.datasets.save_dataset"``).
 
     Raises:
       ValueError: no such file, not readable as HDF5, or a wrong format or version.

@@ -123,6 +123,15 @@ class UniformTimeAxis:
         """Stamp of the last sample."""
         return self.start_s + (self.n_steps - 1) * self.step_s
 
+    def check_covers(self, t0_s: float, t1_s: float, *, what: str = "weather") -> None:
+        """Raise ``ValueError`` unless the intervals span ``[t0_s, t1_s]`` (UTC POSIX s); the message gives both spans."""
+        first = float(self.start_s) - float(self.step_s)
+        last = float(self.end_s)
+        if t0_s < first - 1e-6 or t1_s > last + 1e-6:
+            show = lambda t: str(to_datetime64(t, self.utc_offset_h))  # noqa: E731
+            raise ValueError(f"{what}: covers {show(first)} to {show(last)} (local standard time); the run needs "
+                             f"weather from {show(t0_s)} to {show(t1_s)}")
+
     def between(self, start, stop):
         """Samples with stamps in ``(start, stop]``: the intervals that lie inside.
 

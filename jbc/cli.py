@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 
@@ -42,130 +43,58 @@ def _cmd_weather(args) -> int:
     return 0
 
 
-def _simulation_weather(args, *, read_file: bool):
-    """``(weather, label)`` of ``jbc simulate``: seeded synthetic Barcelona, or the EPW (read, or as a path)."""
-    from jbc.sims.weather import read_epw, synthetic_weather
+def _simulation_weather(args):
+    """``(weather, label)`` of ``jbc simulate``: seeded synthetic Barcelona, or the EPW path (each plant reads it)."""
+    from jbc.sims.weather import synthetic_weather
 
     if args.weather == "synthetic":
         return synthetic_weather("barcelona", seed=args.seed, years=1), f"synthetic Barcelona seed {args.seed}"
-    return (read_epw(args.weather) if read_file else Path(args.weather)), Path(args.weather).name
+    return Path(args.weather), Path(args.weather).name
 
 
-def _whole_days(name: str, value: float, minimum: int) -> int:
-    """``value`` as whole days ``>= minimum``: the EnergyPlus plant runs whole days."""
-    if value != int(value) or value < minimum:
-        raise ValueError(f"{name}: the EnergyPlus plant runs whole days, got {value:g}")
-    return int(value)
-
-
-def _report_kpis(rows, extra, out: Path, title: str) -> int:
-    """Print the KPI table, write it to ``out/kpis.md`` and say where the results are."""
-    from jbc.eval.kpi import format_kpi_table
-
-    table = format_kpi_table(rows, extra=extra, title=title)
-    print(table)
-    (out / "kpis.md").write_text(table + "\n")
-    print(f"\nresults: {out}/ (trajectories *.h5, figures *.png, kpis.md)")
-    return 0
-
-
-def _cmd_simulate(args) -> int:
-    import json
-
-    from jbc import calendar
-    from jbc.control.rule_based import RULE_BASED
-    from jbc.control.runner import run_closed_loop
-    from jbc.eval.figures import plot_closed_loop
-    from jbc.eval.kpi import control_kpis, kpis_as_dict
+def _plant(args, stack: contextlib.ExitStack, *, energyplus_params: bool = False):
+    """The plant that ``--plant`` names (an EnergyPlus plant is closed when ``stack`` closes)."""
     from jbc.sims import plant
 
-    names = list(RULE_BASED) if args.controller == "all" else [args.controller]
-    if args.plant == "energyplus":
-        return _simulate_energyplus(args, names)
-    weather, label = _simulation_weather(args, read_file=True)
-    if args.days <= 0:
-        raise ValueError(f"--days: expected a positive number of days, got {args.days}")
-    year = calendar.year_of(weather.start_s, weather.location.utc_offset_h)
-    start = calendar.parse_local_time(args.start, year=year, utc_offset_h=weather.location.utc_offset_h,
-                                      field="--start")
-    n_blocks = int(round(args.days * 86400 / plant.CONTROL_STEP_S))
-    warm = int(round(args.warmup_days * 86400 / plant.CONTROL_STEP_S))
-    t0 = start - (warm + 1) * plant.CONTROL_STEP_S
-    t1 = start + n_blocks * plant.CONTROL_STEP_S
-    fine = weather.resample(plant.PLANT_STEP_S)
-    if t0 < fine.start_s - fine.step_s or t1 > fine.times_s()[-1]:
-        raise ValueError(f"--start/--days/--warmup-days: the run needs weather from "
-                         f"{calendar.to_datetime64(t0, weather.location.utc_offset_h)} to "
-                         f"{calendar.to_datetime64(t1, weather.location.utc_offset_h)}; {label} covers "
-                         f"{fine.datetimes()[0]} to {fine.datetimes()[-1]}")
-    params = plant.default_params()
-    drivers = plant.make_drivers(params, fine.between(t0, t1))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    rows, extra = {}, {}
-    for name in names:
-        controller = RULE_BASED[name]
-        res = run_closed_loop(controller, params, drivers, n_blocks=n_blocks, warmup_blocks=warm,
-                              checkpoint=out / f"{name}.checkpoint.h5", progress=not args.quiet)
-        kpis = control_kpis(res.trajectory)
-        rows[controller.name] = kpis
-        extra[controller.name] = {"projected": res.n_projected}
-        res.trajectory.to_hdf5(out / f"{name}.h5", attrs={"controller": controller.name, "weather": label,
-                                                          "kpis": json.dumps(kpis_as_dict(kpis))})
-        plot_closed_loop(res.trajectory, out / f"{name}.png", title=f"{controller.name} - {label}")
-        (out / f"{name}.checkpoint.h5").unlink(missing_ok=True)
-    first = calendar.to_datetime64(start, weather.location.utc_offset_h)
-    return _report_kpis(rows, extra, out, f"Closed loop on the JAX plant: {label}, {args.days:g} days from {first} "
-                                          "(local standard time)")
-
-
-def _simulate_energyplus(args, names) -> int:
-    import json
-
-    from jbc.control.rule_based import RULE_BASED
-    from jbc.control.runner import run_closed_loop_energyplus
-    from jbc.eval.figures import plot_closed_loop
-    from jbc.eval.kpi import control_kpis, kpis_as_dict
+    if args.plant == "jax":
+        return plant.JaxPlant(plant.energyplus_params() if energyplus_params else plant.default_params())
     from jbc.sims.energyplus import EnergyPlusPlant
 
     if args.idf is None:
         raise ValueError("--plant energyplus needs --idf PATH (the EnergyPlus model, 9.5 or 25.2 input)")
-    days, warmup_days = _whole_days("--days", args.days, 1), _whole_days("--warmup-days", args.warmup_days, 0)
-    weather, label = _simulation_weather(args, read_file=False)  # EnergyPlus reads the file itself
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    rows, extra = {}, {}
-    with EnergyPlusPlant(args.idf, mapping=args.mapping) as ep:
-        for name in names:
-            controller = RULE_BASED[name]
-            res = run_closed_loop_energyplus(controller, ep, weather, start=args.start, days=days,
-                                             warmup_days=warmup_days, progress=not args.quiet)
-            kpis = control_kpis(res.trajectory)
-            rows[controller.name] = kpis
-            extra[controller.name] = {"projected": res.n_projected}
-            res.trajectory.to_hdf5(out / f"{name}.h5", attrs={"controller": controller.name, "weather": label,
-                                                              "plant": "energyplus", "model": Path(args.idf).name,
-                                                              "kpis": json.dumps(kpis_as_dict(kpis))})
-            plot_closed_loop(res.trajectory, out / f"{name}.png", title=f"{controller.name} - EnergyPlus - {label}")
-    return _report_kpis(rows, extra, out, f"Closed loop on EnergyPlus ({Path(args.idf).name}): {label}, "
-                                          f"{args.days:g} days from {args.start}")
+    return stack.enter_context(EnergyPlusPlant(args.idf, mapping=getattr(args, "mapping", None)))
+
+
+def _cmd_simulate(args) -> int:
+    from jbc.control.rule_based import RULE_BASED
+    from jbc.experiments.closed_loops import run_controllers
+
+    names = list(RULE_BASED) if args.controller == "all" else [args.controller]
+    weather, label = _simulation_weather(args)
+    with contextlib.ExitStack() as stack:
+        runs = run_controllers({n: RULE_BASED[n] for n in names}, _plant(args, stack), weather, start=args.start,
+                               days=args.days, warmup_days=args.warmup_days, out=args.out, weather_label=label,
+                               progress=not args.quiet)
+    print(runs.table)
+    print(f"\nresults: {args.out}/ (trajectories *.h5, figures *.png, kpis.md)")
+    return 0
 
 
 def _cmd_compare_plants(args) -> int:
-    from jbc.eval.plant_comparison import CONTROL_SETS, compare_plants, format_comparison_table
+    from jbc.eval.plant_comparison import format_comparison_table
+    from jbc.experiments.plant_comparison import compare_plants
+    from jbc.sims import plant
+    from jbc.sims.energyplus import EnergyPlusPlant
 
     sets = tuple(s.strip() for s in args.controls.split(",") if s.strip())
-    bad = [s for s in sets if s not in CONTROL_SETS]
-    if bad or not sets:
-        raise ValueError(f"--controls: expected a comma-separated subset of {','.join(CONTROL_SETS)}, got {args.controls!r}")
-    errors, _ = compare_plants(args.idf, args.weather, start=args.start, days=_whole_days("--days", args.days, 1),
-                               control_sets=sets,
-                               seed=args.seed, out=args.out, mapping=args.mapping, progress=not args.quiet)
+    with EnergyPlusPlant(args.idf, mapping=args.mapping) as ep:
+        errors, _ = compare_plants(ep, plant.JaxPlant(plant.energyplus_params()), args.weather, start=args.start,
+                                   days=args.days, control_sets=sets, seed=args.seed, out=args.out,
+                                   progress=not args.quiet)
     table = format_comparison_table(errors, title=f"JAX plant against EnergyPlus ({Path(args.idf).name}), "
                                                   f"{Path(args.weather).name}, {args.days:g} days from {args.start}, "
                                                   f"identical controls")
     print(table)
-    Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "comparison.md").write_text(table + "\n")
     print(f"\nresults: {args.out}/ (trajectories *_jax.h5 and *_energyplus.h5, figures *.png, comparison.md)")
     return 0
@@ -183,76 +112,45 @@ def _cmd_energyplus_upgrade(args) -> int:
     return 0
 
 
-def _plant_from_args(args):
-    """``"jax"`` or an `EnergyPlusPlant` (for --plant energyplus), and the weather it runs on."""
-    if args.plant == "jax":
-        return "jax", (None if args.weather == "synthetic" else args.weather)
-    from jbc.sims.energyplus import EnergyPlusPlant
-
-    if args.idf is None or args.weather == "synthetic":
+def _data_source(args, stack: contextlib.ExitStack):
+    """``(plant, weather)`` of ``jbc identify`` and ``jbc evaluate`` (``weather=None``: the synthetic default)."""
+    if args.plant == "energyplus" and args.weather == "synthetic":
         raise ValueError("--plant energyplus needs --idf PATH and --weather PATH.epw")
-    return EnergyPlusPlant(args.idf), args.weather
+    return _plant(args, stack), (None if args.weather == "synthetic" else args.weather)
 
 
 def _cmd_identify(args) -> int:
-    import time
+    from jbc.experiments.identification import identify_lss_nl
 
-    from jbc.models.lss_nl import fit_lss_nl, save_lss_nl
-    from jbc.sims import datasets
-
-    plant, weather = _plant_from_args(args)
-    traj, meta = datasets.lssnl_training_set(args.points, args.seed, weather=weather, plant=plant,
-                                             progress=not args.quiet)
-    tic = time.perf_counter()
-    model, info = fit_lss_nl(traj, order=args.order, block_rows=args.block_rows, gamma=args.gamma, alpha=args.alpha)
-    fit_s = time.perf_counter() - tic
-    stabilized = bool(info.stabilized)
-    metadata = {"model": "LSS-NL", "points": args.points, "seed": args.seed, "order": args.order,
-                "block_rows": args.block_rows, "gamma": args.gamma, "alpha": args.alpha,
-                "plant": "energyplus" if args.plant == "energyplus" else "jax",
-                "spectral_radius_before": float(info.spectral_radius_before), "stabilized": stabilized,
-                "fit_wall_s_with_compile": fit_s, "dataset": meta}
-    save_lss_nl(model, args.out, metadata=metadata)
-    print(f"LSS-NL (order {args.order}) on {args.points} points, seed {args.seed}, {metadata['plant']} plant: "
+    with contextlib.ExitStack() as stack:
+        plant, weather = _data_source(args, stack)
+        done = identify_lss_nl(args.points, args.seed, out=args.out, plant=plant, weather=weather, order=args.order,
+                               block_rows=args.block_rows, gamma=args.gamma, alpha=args.alpha,
+                               progress=not args.quiet)
+    info, meta = done.info, done.metadata
+    print(f"LSS-NL (order {args.order}) on {args.points} points, seed {args.seed}, {meta['plant']} plant: "
           f"spectral radius {float(info.spectral_radius_before):.4f}"
-          + (f", stabilized to {float(info.spectral_radius):.4f}" if stabilized else "")
-          + f"; fit {fit_s:.1f} s with compile\nmodel: {args.out}")
+          + (f", stabilized to {float(info.spectral_radius):.4f}" if meta["stabilized"] else "")
+          + f"; fit {done.fit_s:.1f} s with compile\nmodel: {args.out}")
     return 0
 
 
-#: The paper's appendix tables (LSS-NL rows): MAE T (K), MAE P (kW), sMRAE T, sMRAE P.
-PAPER_LSSNL = {
-    "one hour": {"paper LSS-NL1": (0.64, 3.43, 0.030, 0.54), "paper LSS-NL2": (0.67, 3.24, 0.031, 0.51),
-                 "paper LSS-NL3": (0.66, 3.55, 0.031, 0.55), "paper LSS-NL4": (0.77, 3.41, 0.037, 0.54),
-                 "paper LSS-NL5": (0.62, 4.32, 0.029, 0.63)},
-    "one day": {"paper LSS-NL1": (0.97, 3.57, 0.047, 0.55), "paper LSS-NL2": (0.73, 3.24, 0.035, 0.51),
-                "paper LSS-NL3": (0.77, 3.52, 0.037, 0.54), "paper LSS-NL4": (0.81, 3.43, 0.039, 0.54),
-                "paper LSS-NL5": (0.71, 4.33, 0.034, 0.63)},
-}
-
-
 def _cmd_evaluate(args) -> int:
-    from jbc.eval.forecast import WINDOWS, evaluate_models, format_forecast_table, plot_error_distributions
-    from jbc.models.lss_nl import load_lss_nl
-    from jbc.sims import datasets
+    from jbc.eval.forecast import WINDOWS, format_forecast_table, plot_error_distributions
+    from jbc.experiments import datasets
+    from jbc.experiments.identification import PAPER_LSSNL, evaluate_files
 
-    models = {}
-    for path in args.models:
-        model, meta = load_lss_nl(path)
-        models[Path(path).stem] = model
     if args.test_data is not None:
         test, _ = datasets.load_dataset(args.test_data)
-    else:
-        plant, weather = _plant_from_args(args)
-        test, _ = datasets.test_set(args.test_seed, weather=weather, stop=args.stop, plant=plant,
-                                    progress=not args.quiet)
-    results = evaluate_models(models, test)
-    if args.test_data is not None:
         source = f"test set {Path(args.test_data).name}"
     else:
-        plant_name = "EnergyPlus" if args.plant == "energyplus" else "JAX plant"
+        with contextlib.ExitStack() as stack:
+            plant, weather = _data_source(args, stack)
+            test, _ = datasets.test_set(args.test_seed, weather=weather, stop=args.stop, plant=plant,
+                                        progress=not args.quiet)
         weather_name = "synthetic weather" if args.weather in (None, "synthetic") else Path(args.weather).name
-        source = f"test set seed {args.test_seed} on the {plant_name}, {weather_name}"
+        source = f"test set seed {args.test_seed} on the {plant.name}, {weather_name}"
+    results = evaluate_files(args.models, test)
     label = f"{source}, {test.n_steps} blocks from {test.datetimes()[0]}"
     for window in WINDOWS:
         print(format_forecast_table(results, window, title=f"\nForecast errors, {window} ahead ({label})",

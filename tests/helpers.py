@@ -1,8 +1,12 @@
-"""Shared test helpers: one comparison function with named default tolerances."""
+"""Shared test helpers: one comparison function with named default tolerances, small plant inputs, HLO checks."""
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
+
+from jbc import calendar
+from jbc.sims.weather import BARCELONA, Weather
 
 # Default tolerances under x64 (STYLE.md); loosen per test only with a reason.
 RTOL = 1e-5
@@ -13,6 +17,19 @@ def assert_allclose(actual, desired, rtol: float = RTOL, atol: float = ATOL, err
     """The one comparison helper of the suite (numpy's, with our defaults)."""
     np.testing.assert_allclose(np.asarray(actual), np.asarray(desired), rtol=rtol, atol=atol,
                                err_msg=err_msg)
+
+
+#: RB 20's controls at a 50 degC supply setpoint (`jbc.signals.CONTROLS` order).
+RB20 = np.array([20.0] * 4 + [40.0] * 4 + [50.0])
+
+
+def const_weather(t_out=5.0, days=3, ghi=0.0, start="2017-01-10", wind=2.0) -> Weather:
+    """Hourly weather, constant in time (diffuse-only sun), from local midnight of ``start``."""
+    n = 24 * days
+    start_s = calendar.parse_local_time(start, year=2017, utc_offset_h=1.0) + 3600.0
+    f = lambda v: jnp.full((n,), float(v))  # noqa: E731
+    return Weather(ghi=f(ghi), dni=f(0.0), dhi=f(ghi), t_out=f(t_out), rh=f(70.0),
+                   wind=None if wind is None else f(wind), location=BARCELONA, start_s=start_s, step_s=3600.0)
 
 
 def unordered_lapack_calls(compiled_hlo: str) -> list[tuple[str, str]]:

@@ -32,9 +32,12 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys):
 
 
 def test_help_lists_commands(capsys):
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exit_info:
         cli.main(["--help"])
-    assert "weather" in capsys.readouterr().out
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    for command in ("weather", "simulate", "compare-plants", "identify", "evaluate", "energyplus"):
+        assert f"    {command}" in out, command
 
 
 def test_simulate_writes_trajectory_figure_and_table(tmp_path, capsys):
@@ -49,6 +52,13 @@ def test_simulate_writes_trajectory_figure_and_table(tmp_path, capsys):
     assert tr.n_steps == 48 and str(tr.datetimes()[0]) == "2017-02-01T00:15:00"
     assert (out / "rb20.png").stat().st_size > 10_000 and (out / "kpis.md").exists()
     assert not (out / "rb20.checkpoint.h5").exists()
+
+
+@pytest.mark.parametrize("days, message", [("nan", "days: expected a finite number of days >= 0, got nan"),
+                                           ("0", "days: expected a positive number of days")])
+def test_simulate_refuses_bad_days(tmp_path, capsys, days, message):
+    assert cli.main(["simulate", "--controller", "rb20", "--days", days, "--out", str(tmp_path), "--quiet"]) == 2
+    assert message in capsys.readouterr().err
 
 
 def test_simulate_refuses_a_period_outside_the_weather(tmp_path, capsys):

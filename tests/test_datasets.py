@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from jbc import calendar, constraints, signals
-from jbc.sims import datasets as ds
+from jbc.experiments import datasets as ds
 from jbc.sims import excitation as ex
 from jbc.sims.energyplus import EnergyPlusPlant, energyplus_available
-from jbc.sims.plant import PLANT_CHANNELS
+from jbc.sims.plant import PLANT_CHANNELS, JaxPlant
 from jbc.sims.weather import BARCELONA, Weather
 from tests.helpers import assert_allclose
 
@@ -88,7 +88,8 @@ def test_pieces_carry_the_state(lssnl, toy_weather):
     """Two pieces (a day, then a padded remainder) give the one-piece run, warm-up included."""
     traj, _ = lssnl
     u = traj.array(signals.CONTROLS)
-    two = ds.generate(u, toy_weather, "02-01", piece_days=1, progress=False)
+    t0 = calendar.parse_local_time("02-01", year=2017, utc_offset_h=1.0)
+    two = JaxPlant().simulate(u, toy_weather, t0, piece_days=1)
     assert two.start_s == traj.start_s and two.channels == traj.channels
     # the drivers of each piece come from its own weather slice: equal to rounding
     assert_allclose(two.values, traj.values, rtol=0, atol=1e-8)
@@ -178,15 +179,15 @@ def test_generate_validates(toy_weather):
     with pytest.raises(ValueError, match="sp_zone_1"):
         ds.generate(np.where(np.arange(9) == 0, 30.0, u), toy_weather, "02-01")
     with pytest.raises(ValueError, match="plant"):
-        ds.generate(u, toy_weather, "02-01", plant="trnsys")
+        ds.generate(u, toy_weather, "02-01", plant="trnsys")  # not a jbc.sims.interface.Plant
     with pytest.raises(ValueError, match="weather"):
         ds.generate(u, {"t_out": 1.0}, "02-01")
     with pytest.raises(ValueError, match="weather: covers"):
         ds.generate(u, toy_weather, "06-01")
     with pytest.raises(ValueError, match="start"):
         ds.generate(u, toy_weather, "02-30")
-    with pytest.raises(ValueError, match="params"):
-        ds.generate(u, toy_weather, "02-01", params="default")
+    with pytest.raises(ValueError, match="JaxPlant.params: expected a jbc.sims.plant.PlantParams"):
+        JaxPlant(params="default")
     with pytest.raises(ValueError, match="warmup_days"):
         ds.generate(u, toy_weather, "02-01", warmup_days=-1)
     with pytest.raises(ValueError, match="points"):
@@ -209,9 +210,7 @@ def test_energyplus_day(energym_dir, iwec_epw):
     assert traj.channels == plant.recorded_channels
     assert {*signals.CONTROLS, *signals.OUTPUTS, "p_th", "p_el", "p_pv", "t_out"} <= set(traj.channels)
     assert traj.n_steps == 90 and str(traj.datetimes()[0]) == "2017-02-01T00:15:00"
-    np.testing.assert_allclose(traj.array(signals.CONTROLS), u)
+    assert_allclose(traj.array(signals.CONTROLS), u)
     assert np.isfinite(np.asarray(traj.values)).all()
     with pytest.raises(ValueError, match="midnight"):
         ds.generate(u, iwec_epw, "02-01 06:00", plant=plant)
-    with pytest.raises(ValueError, match="params"):
-        ds.generate(u, iwec_epw, "02-01", plant=plant, params=ds.default_params())

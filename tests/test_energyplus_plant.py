@@ -13,12 +13,14 @@ import pytest
 from jbc import signals
 from jbc.constraints import AdmissibleSet
 from jbc.control.rule_based import RULE_BASED
-from jbc.control.runner import run_closed_loop_energyplus
+from jbc.control.runner import run_closed_loop
+from jbc.sims.interface import Plant
 from jbc.eval.kpi import control_kpis
 from jbc.sims.energyplus import EnergyPlusError, EnergyPlusPlant, Idf, energyplus_available, load_mapping
 from jbc.sims.energyplus.mapping import parse_mapping
 from jbc.sims.plant import PLANT_CHANNELS
 from jbc.sims.plant.fidelity import load_trace
+from tests.helpers import assert_allclose
 
 pytestmark = pytest.mark.skipif(not energyplus_available(),
                                 reason='needs EnergyPlus 25.2: pip install "jbc[energyplus]"')
@@ -39,7 +41,7 @@ def model_95(energym_dir):
 
 def _open_loop(model, epw, u, days, **kw):
     with EnergyPlusPlant(model, **kw) as ep:
-        obs0 = ep.reset("02-01", days, epw, u_warmup=u[0])
+        obs0 = ep.open_run("02-01", days, epw, u_warmup=u[0])
         rows = [ep.step(x) for x in u[: 96 * days]]
         run_dir = ep.run_dir
     return obs0, np.array(rows), run_dir
@@ -59,11 +61,11 @@ def test_short_run_matches_the_trace(short_run, trace):
     assert not run_dir.exists(), "the run folder is removed on close"
     np.testing.assert_array_equal(v[:, :9], trace.u_c[:n])  # controls reported as applied
     # weather: EnergyPlus' own values, so exact to print precision
-    np.testing.assert_allclose(v[:, IX["t_out"]], c["Ext_T"][:n], atol=1e-9)
-    np.testing.assert_allclose(v[:, IX["rh"]], c["Ext_RH"][:n], atol=1e-9)
+    assert_allclose(v[:, IX["t_out"]], c["Ext_T"][:n], atol=1e-9)
+    assert_allclose(v[:, IX["rh"]], c["Ext_RH"][:n], atol=1e-9)
     # electricity books close: facility demand = thermal systems + lights and appliances
-    np.testing.assert_allclose(v[:, IX["p_el"]], v[:, IX["p_th"]] + v[:, IX["p_other"]], rtol=1e-9)
-    np.testing.assert_allclose(v[:, IX["p_other"]], (c["Pw_lights"] + c["Pw_appliances"])[:n] * 1e-3, rtol=1e-9)
+    assert_allclose(v[:, IX["p_el"]], v[:, IX["p_th"]] + v[:, IX["p_other"]], rtol=1e-9)
+    assert_allclose(v[:, IX["p_other"]], (c["Pw_lights"] + c["Pw_appliances"])[:n] * 1e-3, rtol=1e-9)
     # same engine and model, but the on/off phase of fan coils and heat pump differs from the
     # trace's (a 59-day run's does too): zone means agree closely, one day's power means to 8 %;
     # the slow two-month test holds them to 1 %
@@ -85,12 +87,13 @@ def test_upgraded_model_runs_like_the_shipped_v25(short_run, energym_dir, iwec_e
 
 def test_closed_loop_rb20_gives_the_traces_controls(model_95, iwec_epw, trace):
     with EnergyPlusPlant(model_95) as ep:
-        res = run_closed_loop_energyplus(RULE_BASED["rb20"], ep, iwec_epw, start="02-01", days=1,
+        res = run_closed_loop(RULE_BASED["rb20"], ep, iwec_epw, start="02-01", n_blocks=1 * 96,
                                          admissible=AdmissibleSet(tank_hp_margin_k=None), u_warmup=trace.u_c[0])
     tr = res.trajectory
+    assert isinstance(ep, Plant) and not ep.jittable and not ep.resumable
     assert tr.n_steps == 96 and tr.channels[:9] == signals.CONTROLS and "hp_cop" not in tr.channels
     assert str(tr.datetimes()[0]) == "2017-02-01T00:15:00"
-    np.testing.assert_allclose(np.asarray(tr.values[:, :9]), trace.u_c[:96], atol=1e-12)
+    assert_allclose(np.asarray(tr.values[:, :9]), trace.u_c[:96], atol=1e-12)
     assert res.n_projected == 0 and res.n_fallback == 0
 
 
@@ -99,8 +102,8 @@ def test_interleaved_runs_do_not_collide(short_run, model_95, iwec_epw, trace):
     u21 = np.asarray(trace.u_c).copy()
     u21[:, :4] = 21.0
     with EnergyPlusPlant(model_95) as a, EnergyPlusPlant(model_95) as b:
-        a.reset("02-01", 1, iwec_epw, u_warmup=trace.u_c[0])
-        b.reset("02-01", 1, iwec_epw, u_warmup=u21[0])
+        a.open_run("02-01", 1, iwec_epw, u_warmup=trace.u_c[0])
+        b.open_run("02-01", 1, iwec_epw, u_warmup=u21[0])
         assert a.run_dir != b.run_dir
         ra, rb = [], []
         for k in range(96):
@@ -112,7 +115,7 @@ def test_interleaved_runs_do_not_collide(short_run, model_95, iwec_epw, trace):
 
 def test_close_early_releases_everything(model_95, iwec_epw):
     ep = EnergyPlusPlant(model_95)
-    ep.reset("02-01", 3, iwec_epw)
+    ep.open_run("02-01", 3, iwec_epw)
     ep.step(RULE_BASED["rb20"].controls(12.0))
     proc, run_dir = ep._proc, ep.run_dir
     ep.close()
@@ -133,18 +136,18 @@ def test_fatal_error_carries_energyplus_messages(tmp_path, iwec_epw):
       ThermostatSetpoint:SingleHeating, t, no_such_schedule;
     """)
     with EnergyPlusPlant(model, timeout_s=120) as ep, pytest.raises(EnergyPlusError) as err:
-        ep.reset("02-01", 1, iwec_epw)
+        ep.open_run("02-01", 1, iwec_epw)
     assert "Fatal" in str(err.value) or "Severe" in str(err.value)
 
 
 def test_bad_arguments(model_95, iwec_epw, trace):
     with EnergyPlusPlant(model_95) as ep:
         with pytest.raises(ValueError, match="whole number of days"):
-            ep.reset("02-01", 1.5, iwec_epw)
+            ep.open_run("02-01", 1.5, iwec_epw)
         with pytest.raises(ValueError, match="midnight"):
-            ep.reset("02-01 06:00", 1, iwec_epw)
+            ep.open_run("02-01 06:00", 1, iwec_epw)
         with pytest.raises(ValueError, match="u_warmup"):
-            ep.reset("02-01", 1, iwec_epw, u_warmup=np.full(9, 60.0))
+            ep.open_run("02-01", 1, iwec_epw, u_warmup=np.full(9, 60.0))
     with pytest.raises(ValueError, match="no such IDF"):
         EnergyPlusPlant("missing.idf")
 
@@ -168,10 +171,10 @@ def test_mapping_validation():
 def test_rb20_february_march_matches_the_trace(model_95, iwec_epw, trace):
     """The issue's check: RB 20, 1 Feb - 31 Mar, IWEC, through jbc's runner, against the trace."""
     with EnergyPlusPlant(model_95) as ep:
-        res = run_closed_loop_energyplus(RULE_BASED["rb20"], ep, iwec_epw, start="02-01", days=59,
+        res = run_closed_loop(RULE_BASED["rb20"], ep, iwec_epw, start="02-01", n_blocks=59 * 96,
                                          admissible=AdmissibleSet(tank_hp_margin_k=None), u_warmup=trace.u_c[0])
     tr, c = res.trajectory, trace.channels
-    np.testing.assert_allclose(np.asarray(tr.values[:, :9]), trace.u_c, atol=1e-12)
+    assert_allclose(np.asarray(tr.values[:, :9]), trace.u_c, atol=1e-12)
     kpi = control_kpis(tr)
     p_ep, p_th_ep = np.abs(c["Fa_Pw_All"] - c["Fa_Pw_Prod"]).mean() * 1e-3, c["P_th"].mean() * 1e-3
     dz = [float(np.mean(tr[f"t_zone_{j}"])) - c[f"Z0{j}_T"].mean() for j in range(1, 9)]
@@ -194,7 +197,7 @@ def test_cli_upgrade_simulate_and_compare(model_95, iwec_epw, tmp_path, capsys):
                  "--quiet"]) == 0
     tr = Trajectory.from_hdf5(tmp_path / "sim" / "rb20.h5")
     assert tr.n_steps == 96 and (tmp_path / "sim" / "rb20.png").exists()
-    assert "Closed loop on EnergyPlus" in capsys.readouterr().out
+    assert "Closed loop on the EnergyPlus plant" in capsys.readouterr().out
     assert main(["compare-plants", "--idf", str(model_95), "--weather", str(iwec_epw), "--days", "1",
                  "--controls", "random", "--out", str(tmp_path / "cmp"), "--quiet"]) == 0
     out = capsys.readouterr().out

@@ -8,6 +8,7 @@ import pytest
 
 from jbc import constraints, signals
 from jbc.sims.excitation import piecewise_constant
+from tests.helpers import assert_allclose
 
 
 def test_piecewise_constant_is_admissible_and_holds():
@@ -35,12 +36,12 @@ def test_seeds_jit_and_vmap():
     f = jax.jit(piecewise_constant, static_argnums=1)
     a = f(jax.random.key(0), 300)
     # jit may fuse the tank arithmetic differently: equal to rounding
-    np.testing.assert_allclose(a, piecewise_constant(jax.random.key(0), 300), rtol=0, atol=1e-12)
+    assert_allclose(a, piecewise_constant(jax.random.key(0), 300), rtol=0, atol=1e-12)
     assert not np.array_equal(a, f(jax.random.key(1), 300))
     keys = jax.random.split(jax.random.key(0), 3)
     batch = jax.vmap(lambda k: piecewise_constant(k, 300))(keys)
     for i in range(3):
-        np.testing.assert_allclose(batch[i], piecewise_constant(keys[i], 300), rtol=0, atol=1e-12)
+        assert_allclose(batch[i], piecewise_constant(keys[i], 300), rtol=0, atol=1e-12)
 
 
 def test_bad_hold_blocks():
@@ -75,7 +76,7 @@ def test_multisine_is_admissible_and_in_its_band(key):
     for j in ZONES_AND_HP:
         # all the power on the excited lines, with a flat amplitude spectrum there
         assert power[~in_band, j].sum() < 1e-20 * power[in_band, j].sum()
-        np.testing.assert_allclose(np.abs(X[lines, j]), np.abs(X[lines, j]).mean(), rtol=1e-9)
+        assert_allclose(np.abs(X[lines, j]), np.abs(X[lines, j]).mean(), rtol=1e-9)
     for j in range(4, 8):
         # a tank's setpoint is its multisine scaled by the room under sp_hp - 5: the heat pump's lines
         # mix in (sum and difference frequencies), most of the power stays in the band
@@ -104,7 +105,7 @@ def test_multisine_seeds_phases_jit_and_vmap(key):
     keys = jax.random.split(key, 2)
     batch = jax.jit(jax.vmap(lambda k: ex.multisine(k, n, random_odd=True)))(keys)
     for i in range(2):
-        np.testing.assert_allclose(batch[i], ex.multisine(keys[i], n, random_odd=True), rtol=0, atol=1e-12)
+        assert_allclose(batch[i], ex.multisine(keys[i], n, random_odd=True), rtol=0, atol=1e-12)
 
 
 def test_multisine_random_odd_and_line_options(key):
@@ -126,12 +127,12 @@ def test_multisine_random_odd_and_line_options(key):
     assert log_lines.size == 12 and np.all(np.diff(log_lines) > 0)
     assert log_lines[0] == 5 and log_lines[-1] == 120 and np.diff(log_lines)[0] < np.diff(log_lines)[-1]
     p = np.asarray(ex.multisine(key, n, period_blocks=240))
-    np.testing.assert_allclose(p[:240], p[240:480], atol=1e-12)
+    assert_allclose(p[:240], p[240:480], atol=1e-12)
     plain = np.asarray(ex.multisine(key, n))
     flat = np.asarray(ex.multisine(key, n, crest_iterations=30))
     constraints.check_controls(flat)
     X = _spectrum(flat)[ex.multisine_lines(n), 0]
-    np.testing.assert_allclose(np.abs(X), np.abs(X).mean(), rtol=1e-9)
+    assert_allclose(np.abs(X), np.abs(X).mean(), rtol=1e-9)
     crest = lambda x: np.abs(x - x.mean()).max() / x.std()  # noqa: E731
     assert crest(flat[:, 0]) < crest(plain[:, 0]) - 0.5
 
@@ -177,7 +178,7 @@ def test_profile_shapes_periods_and_admissibility(key):
             w = {ex.SINE: np.sin(2 * np.pi * theta), ex.SQUARE: np.where(theta < 0.5, 1.0, -1.0),
                  ex.TRIANGLE: 1 - 4 * np.abs(theta - 0.5)}[int(kind[s, j])]
             want = lo[j] + (hi[j] - lo[j]) * (center[s, j] + 0.5 * amp[s, j] * w)
-            np.testing.assert_allclose(u[t, j], want, rtol=0, atol=1e-9)
+            assert_allclose(u[t, j], want, rtol=0, atol=1e-9)
             if kind[s, j] == ex.SQUARE:
                 assert len(np.unique(np.round(u[t, j], 9))) <= 2
     # segments last whole periods within 2 hours to 2 days and 1 to 4 cycles
@@ -193,7 +194,7 @@ def test_profile_seeds_jit_and_vmap(key):
     keys = jax.random.split(key, 2)
     batch = jax.jit(jax.vmap(lambda k: ex.test_profile(k, n)))(keys)  # jit and vmap, one compilation
     for i in range(2):
-        np.testing.assert_allclose(batch[i], ex.test_profile(keys[i], n), rtol=0, atol=1e-12)
+        assert_allclose(batch[i], ex.test_profile(keys[i], n), rtol=0, atol=1e-12)
     with pytest.raises(ValueError, match="cycles"):
         ex.test_profile(key, n, cycles=(3, 1))
     with pytest.raises(ValueError, match="period_blocks"):

@@ -20,6 +20,7 @@ from jbc.models.kernel_ridge import (
     rbf_kernel,
 )
 from jbc.models.scaling import Standardizer, fit_standardizer
+from tests.helpers import assert_allclose
 
 # Against scikit-learn: both compute the same expansion ||a||^2 + ||b||^2 - 2ab and
 # solve the same SPD system (cond <= N / alpha + 1 ~ 500), so LAPACK vs XLA rounding
@@ -81,8 +82,8 @@ def test_standardizer_matches_sklearn(data):
     s = fit_standardizer(jnp.asarray(x))
     assert isinstance(s, Standardizer)
     # the means differ by summation order only: a few hundred ulp of |x| (1e6 -> ~1e-8)
-    np.testing.assert_allclose(s.mean, sc.mean_, rtol=1e-13)
-    np.testing.assert_allclose(s.scale, sc.scale_, rtol=1e-12)
+    assert_allclose(s.mean, sc.mean_, rtol=1e-13)
+    assert_allclose(s.scale, sc.scale_, rtol=1e-12)
     assert s.scale[3] == 1.0 and s.scale[5] == 1.0 and s.scale[7] != 1.0
     # (x - mean) / scale inherits that error, amplified by |x| / scale (1e5 for column 7)
     cond_atol = 256 * np.finfo(np.float64).eps * np.abs(x).max(0) / sc.scale_
@@ -91,7 +92,7 @@ def test_standardizer_matches_sklearn(data):
     err = np.abs(np.asarray(s.inverse(s.transform(x))) - x)  # a few ulp of each column's size
     assert np.all(err <= 4 * np.finfo(np.float64).eps * np.abs(x).max(0))
     # any leading shape
-    np.testing.assert_allclose(s.transform(x[:6].reshape(2, 3, -1)).reshape(6, -1),
+    assert_allclose(s.transform(x[:6].reshape(2, 3, -1)).reshape(6, -1),
                                s.transform(x[:6]), rtol=1e-15)
 
 
@@ -111,7 +112,7 @@ def test_rbf_kernel_matches_sklearn(data):
     x, _, xq = data
     s = fit_standardizer(x)
     a, b = np.asarray(s.transform(xq)), np.asarray(s.transform(x))
-    np.testing.assert_allclose(rbf_kernel(a, b, 0.1), sk_rbf_kernel(a, b, gamma=0.1),
+    assert_allclose(rbf_kernel(a, b, 0.1), sk_rbf_kernel(a, b, gamma=0.1),
                                rtol=1e-12, atol=1e-15)
 
 
@@ -123,17 +124,17 @@ def test_fit_predict_matches_sklearn(data, k):
     model = fit_kernel_ridge(x, y)
     assert isinstance(model, KernelRidge)
     assert model.dual_coef.shape == (500, k) and model.x_train.shape == (500, 20)
-    np.testing.assert_allclose(model.dual_coef, kr.dual_coef_, rtol=RTOL_SK,
+    assert_allclose(model.dual_coef, kr.dual_coef_, rtol=RTOL_SK,
                                atol=RTOL_SK * np.abs(kr.dual_coef_).max())
     z = predict_jit(model, xq)
     assert z.shape == (64, k) and z.dtype == jnp.float64
-    np.testing.assert_allclose(z, z_sk, rtol=RTOL_SK, atol=RTOL_SK * np.abs(z_sk).max())
+    assert_allclose(z, z_sk, rtol=RTOL_SK, atol=RTOL_SK * np.abs(z_sk).max())
     # training points too (the kernel's diagonal), one point, and any leading shape
     z_train_sk = kr.predict(StandardScaler().fit(x).transform(x[:50]))
-    np.testing.assert_allclose(predict_jit(model, x[:50]), z_train_sk, rtol=RTOL_SK,
+    assert_allclose(predict_jit(model, x[:50]), z_train_sk, rtol=RTOL_SK,
                                atol=RTOL_SK * np.abs(z_sk).max())
-    np.testing.assert_allclose(predict_jit(model, xq[3]), z[3], rtol=1e-13)
-    np.testing.assert_allclose(predict_jit(model, xq[:6].reshape(2, 3, 20)), z[:6].reshape(2, 3, k),
+    assert_allclose(predict_jit(model, xq[3]), z[3], rtol=1e-13)
+    assert_allclose(predict_jit(model, xq[:6].reshape(2, 3, 20)), z[:6].reshape(2, 3, k),
                                rtol=1e-13)
 
 
@@ -142,14 +143,14 @@ def test_one_dimensional_targets_and_no_standardize(data):
     m1 = fit_kernel_ridge(x, y[:, 0], gamma=0.05, alpha=0.5)
     _, z_sk = sk_fit_predict(x, y[:, 0], xq, gamma=0.05, alpha=0.5)
     assert m1.dual_coef.shape == (500, 1)
-    np.testing.assert_allclose(predict_jit(m1, xq)[:, 0], z_sk, rtol=RTOL_SK,
+    assert_allclose(predict_jit(m1, xq)[:, 0], z_sk, rtol=RTOL_SK,
                                atol=RTOL_SK * np.abs(z_sk).max())
     # without standardisation: sklearn on the raw features (kept to unit-scale data)
     xr, xqr = x[:, 14:] - 21.0, xq[:, 14:] - 21.0
     m2 = fit_kernel_ridge(xr, y, standardize=False)
     np.testing.assert_array_equal(m2.x_scaler.scale, np.ones(6))
     z2_sk = SkKernelRidge(kernel="rbf", gamma=0.1, alpha=1.0).fit(xr, y).predict(xqr)
-    np.testing.assert_allclose(predict_jit(m2, xqr), z2_sk, rtol=RTOL_SK,
+    assert_allclose(predict_jit(m2, xqr), z2_sk, rtol=RTOL_SK,
                                atol=RTOL_SK * np.abs(z2_sk).max())
 
 
@@ -166,15 +167,15 @@ def test_predict_grad_matches_autodiff(data):
         g = grad_an(model, point)
         assert g.shape == (k, 20)
         tol = RTOL_GRAD * np.abs(g).max()
-        np.testing.assert_allclose(g, jac(model, point), rtol=RTOL_GRAD, atol=tol)
-        np.testing.assert_allclose(g[0], grad0(model, point), rtol=RTOL_GRAD, atol=tol)
+        assert_allclose(g, jac(model, point), rtol=RTOL_GRAD, atol=tol)
+        assert_allclose(g[0], grad0(model, point), rtol=RTOL_GRAD, atol=tol)
     # an independent check of the formula: central differences in raw units
     p = jnp.asarray(xq[2])
     h = 1e-5 * model.x_scaler.scale
     steps = jnp.diag(h)  # [20, 20], one raw-unit step per feature
     fd = ((predict_jit(model, p + steps) - predict_jit(model, p - steps)) / (2 * h[:, None])).T
     # central differences: truncation ~ h^2 |z'''|, here ~1e-10 relative
-    np.testing.assert_allclose(grad_an(model, p), fd, rtol=1e-6,
+    assert_allclose(grad_an(model, p), fd, rtol=1e-6,
                                atol=1e-8 * np.abs(fd).max())
 
 
@@ -189,8 +190,8 @@ def test_jit_equals_eager(data):
     jitted = jax.jit(fit_kernel_ridge, static_argnames="standardize")(x, y, gamma=0.1, alpha=1.0)
     for a, b in zip(jax.tree_util.tree_leaves(eager), jax.tree_util.tree_leaves(jitted)):
         # XLA fuses the jitted kernel differently: rounding differs at ~1e-15, cond ~500
-        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(a).max())
-    np.testing.assert_allclose(predict_jit(jitted, xq), predict(eager, xq), rtol=1e-11,
+        assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(a).max())
+    assert_allclose(predict_jit(jitted, xq), predict(eager, xq), rtol=1e-11,
                                atol=1e-13)
 
 
@@ -206,8 +207,8 @@ def test_vmap_over_datasets_equals_loop():
         mi = fit_kernel_ridge(xs[i], ys[i])
         ti = jax.tree_util.tree_map(operator.itemgetter(i), models)
         for a, b in zip(jax.tree_util.tree_leaves(mi), jax.tree_util.tree_leaves(ti)):
-            np.testing.assert_allclose(b, a, rtol=1e-11, atol=1e-11 * np.abs(a).max())
-        np.testing.assert_allclose(zb[i], predict_jit(mi, xq), rtol=1e-11, atol=1e-13)
+            assert_allclose(b, a, rtol=1e-11, atol=1e-11 * np.abs(a).max())
+        assert_allclose(zb[i], predict_jit(mi, xq), rtol=1e-11, atol=1e-13)
 
 
 # --- validation -----------------------------------------------------------------------

@@ -33,14 +33,12 @@ def test_matches_energyplus_rb20_feb_mar(rb20_trace_run):
 
 @pytest.fixture(scope="module")
 def synthetic_rb_kpis():
-    params = plant.default_params()
-    weather = synthetic_weather("barcelona", seed=0).resample(plant.PLANT_STEP_S)
-    drivers = plant.make_drivers(params, weather.between("01-24 23:45", "04-01"))
+    weather = synthetic_weather("barcelona", seed=0)
     out = {}
     for name in ("rb19", "rb19_5", "rb20", "rb21"):
         # the paper's rule-based controllers as EnergyPlus ran them (no tank rule)
-        res = run_closed_loop(RULE_BASED[name], params, drivers, n_blocks=59 * 96, warmup_blocks=7 * 96,
-                              admissible=AdmissibleSet(tank_hp_margin_k=None))
+        res = run_closed_loop(RULE_BASED[name], plant.JaxPlant(), weather, start="02-01", n_blocks=59 * 96,
+                              warmup_blocks=7 * 96, admissible=AdmissibleSet(tank_hp_margin_k=None))
         assert res.n_projected == 0
         out[name] = control_kpis(res.trajectory)
     return out

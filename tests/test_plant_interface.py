@@ -9,30 +9,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jbc import calendar, signals
+from jbc import signals
 from jbc.sims import plant
-from jbc.sims.weather import BARCELONA, Weather
-from tests.helpers import assert_allclose
+from tests.helpers import RB20, assert_allclose, const_weather
 
 PUBLIC = {
     "BLOCK_CHANNELS", "CONTROL_STEP_S", "DIAGNOSTICS", "Drivers", "EnvelopeParams", "FanCoilParams",
-    "GainParams", "GroundParams", "HeatPumpParams", "LoopParams", "PLANT_CHANNELS", "PLANT_STEP_S",
+    "GainParams", "GroundParams", "HeatPumpParams", "JaxPlant", "LoopParams", "PLANT_CHANNELS", "PLANT_STEP_S",
     "PLANT_UNITS", "PlantParams", "PlantState", "StepOut", "SUBSTEPS", "TankParams", "advance",
     "default_params", "drivers_to_blocks", "energyplus_params", "initial_state", "make_drivers", "prepare",
     "simulate", "simulate_chunked", "step", "stored_heat_j",
 }
-RB20 = np.array([20.0] * 4 + [40.0] * 4 + [50.0])
-
-
-def const_weather(t_out=5.0, days=3, ghi=0.0, start="2017-01-10", wind=2.0) -> Weather:
-    """Hourly weather, constant in time (diffuse-only sun), from local midnight of ``start``."""
-    n = 24 * days
-    start_s = calendar.parse_local_time(start, year=2017, utc_offset_h=1.0) + 3600.0
-    f = lambda v: jnp.full((n,), float(v))  # noqa: E731
-    return Weather(ghi=f(ghi), dni=f(0.0), dhi=f(ghi), t_out=f(t_out), rh=f(70.0),
-                   wind=None if wind is None else f(wind), location=BARCELONA, start_s=start_s, step_s=3600.0)
-
-
 @pytest.fixture(scope="module")
 def params():
     return plant.default_params()
@@ -148,22 +135,30 @@ def test_validation_messages(params, drivers):
         plant.simulate(params, s0, np.zeros((4, 8)), drivers)
     with pytest.raises(ValueError, match="drivers cover"):
         plant.simulate(params, s0, np.tile(RB20, (drivers.n_steps, 1)), drivers)
-    with pytest.raises(ValueError, match="finite"):
+    with pytest.raises(ValueError, match=r"advance: u_c: sp_zone_1 at index 0 is nan; expected \[19.0, 25.0\] degC"):
         plant.advance(params, s0, np.full(9, np.nan), drivers.isel(0, 5))
+    hot = np.tile(RB20, (4, 1))
+    hot[2, 8] = 60.0  # plants take any setpoints within the ranges (jbc.constraints), no others
+    with pytest.raises(ValueError, match=r"simulate: u_c: sp_hp at index 2 is 60.0; expected \[40.0, 55.0\]"):
+        plant.simulate(params, s0, hot, drivers)
     with pytest.raises(ValueError, match="expected 5 steps"):
         plant.advance(params, s0, RB20, drivers.isel(0, 4))
     with pytest.raises(ValueError, match="wind"):
         plant.make_drivers(params, const_weather(days=1, wind=None))
     bad = const_weather(days=1)
-    bad = dataclasses.replace(bad, t_out=bad.t_out.at[3].set(jnp.nan))
     with pytest.raises(ValueError, match="t_out"):
-        plant.make_drivers(params, bad)
-    e = dataclasses.replace(params.envelope, h_inf_w_per_k=params.envelope.h_inf_w_per_k[:4])
-    with pytest.raises(ValueError, match=r"envelope.h_inf_w_per_k: expected shape \[8\]"):
-        plant.make_drivers(params.replace(envelope=e), const_weather(days=1))
-    fc = dataclasses.replace(params.fan_coils, ua_w_per_k=-params.fan_coils.ua_w_per_k)
+        plant.make_drivers(params, dataclasses.replace(bad, t_out=bad.t_out.at[3].set(jnp.nan)))
+    # A malformed part is refused where it is built.
+    with pytest.raises(ValueError, match=r"EnvelopeParams.h_inf_w_per_k: expected shape \[8\]"):
+        dataclasses.replace(params.envelope, h_inf_w_per_k=params.envelope.h_inf_w_per_k[:4])
     with pytest.raises(ValueError, match="ua_w_per_k: expected values >= 0"):
-        plant.initial_state(params.replace(fan_coils=fc))
+        dataclasses.replace(params.fan_coils, ua_w_per_k=-params.fan_coils.ua_w_per_k)
+    # Parameters rebuilt from leaves skip construction: the front doors' validate() still refuses them.
+    negative = jax.tree_util.tree_map(lambda x: -x, params)
+    with pytest.raises(ValueError, match="expected values >= 0"):
+        plant.make_drivers(negative, const_weather(days=1))
+    with pytest.raises(ValueError, match="expected values >= 0"):
+        plant.initial_state(negative)
 
 
 def test_energyplus_params_differ_only_in_pv():

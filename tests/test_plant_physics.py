@@ -8,7 +8,7 @@ import pytest
 from jbc.sims import plant
 from jbc.sims.plant import heatpump
 from jbc.sims.weather.synthetic import synthetic_weather
-from tests.test_plant_interface import RB20, const_weather
+from tests.helpers import RB20, const_weather
 
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,7 @@ import pytest
 
 from jbc.sims import plant
 from jbc.sims.plant import params as P
-from tests.helpers import assert_allclose
-from tests.test_plant_interface import RB20, const_weather
+from tests.helpers import RB20, assert_allclose, const_weather
 
 B = 4  # batch size shared by the vmapped tests (one compilation)
 

@@ -1,22 +1,74 @@
-"""The public surface of ``jbc`` is pinned: changing it is a decision, not an accident."""
+"""The public surface of ``jbc`` and of each subpackage is pinned: changing it is a decision, not an accident."""
 
-import jbc
+import importlib
+import subprocess
+import sys
+
+import pytest
+
+PUBLIC = {
+    "jbc": [
+        "AdmissibleSet", "BARCELONA", "CHANNELS", "CONTROLS", "ClosedLoopResult", "ControlKPIs", "Controller",
+        "DISTURBANCES", "ENERGYPLUS_PV", "Episode", "ForecastErrors", "HeatingCurve", "JaxPlant", "Location",
+        "LssNl", "MODEL_INPUTS", "OUTPUTS", "PAPER_PV", "PVSystem", "Plant", "PlantParams", "Predictor",
+        "RULE_BASED", "RuleBased", "SAFE_ACTION", "Status", "StepInfo", "Struct", "Trajectory", "Weather",
+        "check_controls", "control_kpis", "default_params", "energyplus_params", "evaluate_models", "fit_lss_nl",
+        "forecast_errors", "load_lss_nl", "poa_irradiance", "pv_power", "read_epw", "rollout", "rule_based",
+        "run_closed_loop", "save_lss_nl", "solar_position", "static_field", "synthetic_weather", "write_epw",
+    ],
+    "jbc.sims": [
+        "CONTROL_STEP_S", "Episode", "FORECAST_CHANNELS", "JaxPlant", "Plant", "PlantParams", "PlantState",
+        "default_params", "energyplus_params",
+    ],
+    "jbc.sims.weather": ["BARCELONA", "Location", "Weather", "read_epw", "resample", "synthetic_weather", "write_epw"],
+    "jbc.sims.energyplus": [
+        "ENERGYPLUS_VERSION", "EnergyPlusError", "EnergyPlusPlant", "Idf", "IdfObject", "Mapping",
+        "energyplus_available", "load_mapping", "prepare_model", "upgrade_file", "upgrade_idf",
+    ],
+    "jbc.models": [
+        "KernelRidge", "LinearStateSpace", "LssNl", "MODEL_CHANNELS", "N4sidInfo", "Predictor", "Standardizer",
+        "filter_state", "fit_kernel_ridge", "fit_lss_nl", "fit_standardizer", "kalman_gain", "load_lss_nl",
+        "n4sid", "predict_grad", "rbf_kernel", "save_lss_nl", "simulate", "simulate_states",
+    ],
+    "jbc.control": [
+        "ClosedLoopResult", "Controller", "Forecast", "HeatingCurve", "Observation", "RULE_BASED", "RuleBased",
+        "Status", "StepInfo", "block_step", "initial_carry", "open_loop_controls", "rollout", "rule_based",
+        "run_closed_loop",
+    ],
+    "jbc.experiments": [
+        "CONTROL_SETS", "CalibrationResult", "ControllerRuns", "Dataset", "Identified", "LossScales", "MULTIPLIERS",
+        "PAPER_LSSNL", "apply_multipliers", "calibrate", "compare_plants", "comparison_controls", "evaluate_files",
+        "generate", "identify_lss_nl", "load_dataset", "log_multipliers", "lssnl_training_set",
+        "neural_training_set", "run_controllers", "save_dataset", "score_runs", "test_set",
+    ],
+    "jbc.eval": [
+        "COMFORT_BAND_C", "ControlKPIs", "ForecastErrors", "WINDOWS", "control_kpis", "control_kpis_from_arrays",
+        "evaluate_models", "forecast_errors", "forecast_windows", "format_comparison_table",
+        "format_forecast_table", "format_kpi_table", "format_monthly_summary", "format_table", "monthly_summary",
+        "plot_closed_loop", "plot_comparison", "plot_error_distributions", "plot_weather", "smrae",
+    ],
+}
 
 
-def test_public_names():
-    assert sorted(jbc.__all__) == sorted([
-        "BARCELONA", "CHANNELS", "CONTROLS", "DISTURBANCES", "ENERGYPLUS_PV", "Location", "MODEL_INPUTS",
-        "OUTPUTS", "PAPER_PV", "PVSystem", "Trajectory", "Weather", "poa_irradiance", "pv_power", "read_epw",
-        "solar_position", "synthetic_weather", "write_epw",
-    ])
-    for name in jbc.__all__:
-        assert getattr(jbc, name) is not None
+@pytest.mark.parametrize("module", sorted(PUBLIC))
+def test_public_names(module):
+    mod = importlib.import_module(module)
+    assert sorted(mod.__all__) == sorted(PUBLIC[module])
+    missing = [name for name in mod.__all__ if not hasattr(mod, name)]
+    assert not missing, missing
+
+
+def test_protocols_are_met_by_their_implementations():
+    import jbc
+    from jbc.sims.energyplus import EnergyPlusPlant
+
+    assert isinstance(jbc.JaxPlant(), jbc.Plant)
+    assert all(hasattr(EnergyPlusPlant, m) for m in ("reset", "advance", "simulate", "metadata", "jittable"))
+    assert isinstance(jbc.RULE_BASED["rb20"], jbc.Controller)
+    assert issubclass(jbc.LssNl, jbc.Predictor)
 
 
 def test_import_leaves_jax_config_alone():
-    import subprocess
-    import sys
-
     code = "import jax, jbc; import jax.numpy as jnp; print(jnp.ones(1).dtype)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "float32"

@@ -1,7 +1,8 @@
-"""The closed-loop runner: both paths agree, checkpoints resume exactly, failures are data."""
+"""The closed-loop runner: both paths agree, any plant of the protocol, checkpoints resume exactly, failures are data."""
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -11,8 +12,9 @@ from jbc.control import runner as runner_mod
 from jbc.constraints import SAFE_ACTION, AdmissibleSet
 from jbc.control.protocol import Status, StepInfo
 from jbc.control.rule_based import RULE_BASED, open_loop_controls, rule_based
-from jbc.control.runner import run_closed_loop
+from jbc.control.runner import rollout, run_closed_loop
 from jbc.sims import plant
+from jbc.sims.interface import Plant
 from jbc.sims.weather import synthetic_weather
 from tests.helpers import assert_allclose
 
@@ -21,11 +23,48 @@ WARM = 3
 EVERY = 4   # one chunk length for every scan test, so it compiles once
 
 
+START = "02-01 01:00"  # the first recorded block; WARM blocks and the plant's own warm-up block come before
+
+
 @pytest.fixture(scope="module")
 def setup():
-    weather = synthetic_weather("barcelona", seed=0).resample(plant.PLANT_STEP_S).between("02-01", "02-02")
-    params = plant.default_params()
-    return params, plant.make_drivers(params, weather)
+    weather = synthetic_weather("barcelona", seed=0).between("02-01", "02-02")
+    return plant.JaxPlant(), weather
+
+
+def run(controller, setup, *, on=None, **kwargs):
+    """`run_closed_loop` of the module's set-up on the JAX plant (or the plant ``on``)."""
+    jax_plant, weather = setup
+    options = dict(start=START, n_blocks=N, warmup_blocks=WARM, checkpoint_every=EVERY) | kwargs
+    return run_closed_loop(controller, jax_plant if on is None else on, weather, **options)
+
+
+_jax_advance = jax.jit(plant.JaxPlant.advance)
+
+
+class PythonPlant:
+    """The JAX plant behind a plain-Python door: not jittable, not resumable (as EnergyPlus)."""
+
+    name = "Python plant"
+    channels = recorded_channels = plant.PLANT_CHANNELS
+    control_step_s, plant_step_s = plant.CONTROL_STEP_S, plant.PLANT_STEP_S
+    jittable = resumable = False
+
+    def __init__(self):
+        self.inner = plant.JaxPlant()
+
+    def reset(self, weather, start_s, n_blocks, *, horizon=0, u_warmup=None):
+        return self.inner.reset(weather, start_s, n_blocks, horizon=horizon, u_warmup=u_warmup)
+
+    def advance(self, inputs, state, u_c, block):
+        state, values = _jax_advance(self.inner, inputs, state, jnp.asarray(u_c), block)
+        return state, np.asarray(values)
+
+    def simulate(self, u_c, weather, start_s, *, warmup_days=7, progress=False):
+        return self.inner.simulate(u_c, weather, start_s, warmup_days=warmup_days, progress=progress)
+
+    def metadata(self):
+        return {"plant": "python"}
 
 
 class PythonRB:
@@ -54,23 +93,40 @@ class PythonRB:
         return u, state + 1, StepInfo(iterations=jnp.asarray(k, jnp.int32))
 
 
-def test_scan_and_python_paths_agree(setup):
-    params, drivers = setup
-    a = run_closed_loop(RULE_BASED["rb20"], params, drivers, n_blocks=N, warmup_blocks=WARM, checkpoint_every=EVERY)
-    b = run_closed_loop(RULE_BASED["rb20"], params, drivers, n_blocks=N, warmup_blocks=WARM, checkpoint_every=EVERY,
-                        use_scan=False)
+def test_scan_python_and_python_plant_paths_agree(setup):
+    a = run(RULE_BASED["rb20"], setup)
+    b = run(RULE_BASED["rb20"], setup, use_scan=False)
+    c = run(RULE_BASED["rb20"], setup, on=PythonPlant())
     plant_cols = len(plant.PLANT_CHANNELS)
-    # the same jitted plant block under jit-in-scan and jit alone: equal to rounding
+    # the same plant block under jit-in-scan, jit alone and eagerly: equal to rounding
     assert_allclose(a.trajectory.values[:, :plant_cols], b.trajectory.values[:, :plant_cols], rtol=1e-12, atol=1e-10)
+    assert_allclose(a.trajectory.values[:, :plant_cols], c.trajectory.values[:, :plant_cols], rtol=1e-12, atol=1e-10)
     assert a.trajectory.n_steps == N and a.trajectory.step_s == 900.0
-    # the first recorded block ends WARM + 2 blocks after the drivers' first 3-minute step begins
-    assert a.trajectory.start_s == drivers.start_s - plant.PLANT_STEP_S + (WARM + 2) * 900.0
+    # the first recorded block ends 15 minutes after START
+    assert str(a.trajectory.datetimes()[0]) == "2017-02-01T01:15:00"
     assert a.trajectory.channels[-5:] == runner_mod.RUN_CHANNELS
+    assert isinstance(setup[0], Plant) and isinstance(PythonPlant(), Plant)
+
+
+def test_rollout_is_the_scan_and_jits(setup):
+    jax_plant, weather = setup
+    ref = run(RULE_BASED["rb20"], setup, warmup_blocks=0)
+    t0 = ref.trajectory.start_s - 900.0
+    episode = jax_plant.reset(weather, t0, N)
+    _, values, info = jax.jit(rollout, static_argnums=(3,))(RULE_BASED["rb20"], jax_plant, episode, N)
+    assert values.shape == (N, len(plant.PLANT_CHANNELS)) and info.shape == (N, len(runner_mod.RUN_CHANNELS))
+    assert_allclose(values, ref.trajectory.values[:, :len(plant.PLANT_CHANNELS)], rtol=1e-12, atol=1e-10)
+
+
+def test_a_plant_that_cannot_resume_refuses_a_checkpoint(setup, tmp_path):
+    with pytest.raises(ValueError, match="checkpoint: the Python plant cannot resume"):
+        run(RULE_BASED["rb20"], setup, on=PythonPlant(), checkpoint=tmp_path / "x.h5")
+    with pytest.raises(ValueError, match="use_scan: .* cannot run inside lax.scan"):
+        run(RULE_BASED["rb20"], setup, on=PythonPlant(), use_scan=True)
 
 
 def test_rb_controls_follow_the_curve(setup):
-    params, drivers = setup
-    tr = run_closed_loop(rule_based(19.5), params, drivers, n_blocks=N, checkpoint_every=EVERY).trajectory
+    tr = run(rule_based(19.5), setup, warmup_blocks=0).trajectory
     assert_allclose(tr["sp_zone_3"], 19.5)
     # sp_hp of block k is the curve of t_out at the end of block k-1
     t_prev = np.asarray(tr["t_out"])[:-1]
@@ -78,19 +134,18 @@ def test_rb_controls_follow_the_curve(setup):
 
 
 def test_open_loop_controls_equal_the_closed_loop(setup):
-    params, drivers = setup
-    res = run_closed_loop(RULE_BASED["rb21"], params, drivers, n_blocks=N, warmup_blocks=WARM,
-                          admissible=AdmissibleSet(tank_hp_margin_k=None), checkpoint_every=EVERY)
+    jax_plant, weather = setup
+    res = run(RULE_BASED["rb21"], setup, admissible=AdmissibleSet(tank_hp_margin_k=None))
+    first = res.trajectory.start_s - (WARM + 2) * 900.0  # the start of the plant's warm-up block
+    drivers = plant.make_drivers(jax_plant.params, weather.resample(plant.PLANT_STEP_S).between(first, weather.end_s))
     u = open_loop_controls(RULE_BASED["rb21"], drivers.t_out, plant.SUBSTEPS)
     assert u.shape == (drivers.n_steps // plant.SUBSTEPS, 9)
-    rec = slice(1 + WARM, 1 + WARM + N)  # block 0 is the runner's bootstrap
+    rec = slice(1 + WARM, 1 + WARM + N)  # block 0 is the plant's warm-up block
     assert_allclose(np.asarray(res.trajectory.values[:, :9]), np.asarray(u[rec]), rtol=1e-12)
 
 
 def test_checkpoint_resume_is_identical(setup, tmp_path, monkeypatch):
-    params, drivers = setup
-    ref = run_closed_loop(RULE_BASED["rb21"], params, drivers, n_blocks=N, warmup_blocks=WARM,
-                          checkpoint_every=EVERY)
+    ref = run(RULE_BASED["rb21"], setup)
     path = tmp_path / "run.h5"
     real_save = runner_mod._save_checkpoint
     saves = []
@@ -103,30 +158,27 @@ def test_checkpoint_resume_is_identical(setup, tmp_path, monkeypatch):
 
     monkeypatch.setattr(runner_mod, "_save_checkpoint", crash_after_second)
     with pytest.raises(KeyboardInterrupt):
-        run_closed_loop(RULE_BASED["rb21"], params, drivers, n_blocks=N, warmup_blocks=WARM,
-                        checkpoint_every=EVERY, checkpoint=path)
+        run(RULE_BASED["rb21"], setup, checkpoint=path)
     monkeypatch.setattr(runner_mod, "_save_checkpoint", real_save)
-    resumed = run_closed_loop(RULE_BASED["rb21"], params, drivers, n_blocks=N, warmup_blocks=WARM,
-                              checkpoint_every=EVERY, checkpoint=path)
+    resumed = run(RULE_BASED["rb21"], setup, checkpoint=path)
     plant_cols = len(plant.PLANT_CHANNELS)
     assert_allclose(resumed.trajectory.values[:, :plant_cols], ref.trajectory.values[:, :plant_cols], rtol=0, atol=0)
     # a finished checkpoint is a result: loading it runs nothing and gives the same numbers
-    again = run_closed_loop(RULE_BASED["rb21"], params, drivers, n_blocks=N, warmup_blocks=WARM,
-                            checkpoint_every=EVERY, checkpoint=path)
+    again = run(RULE_BASED["rb21"], setup, checkpoint=path)
     assert_allclose(again.trajectory.values, resumed.trajectory.values, rtol=0, atol=0)
     with pytest.raises(ValueError, match="written by a different run"):
-        run_closed_loop(RULE_BASED["rb19"], params, drivers, n_blocks=N, warmup_blocks=WARM,
-                        checkpoint_every=EVERY, checkpoint=path)
+        run(RULE_BASED["rb19"], setup, checkpoint=path)
 
 
 def test_python_controller_failures_and_projection(setup):
-    params, drivers = setup
     ctrl = PythonRB(fail_at={1 + WARM, 3 + WARM}, bad_tanks_at={5 + WARM, 6 + WARM})
-    res = run_closed_loop(ctrl, params, drivers, n_blocks=N, warmup_blocks=WARM, checkpoint_every=EVERY)
+    res = run(ctrl, setup)
     tr = res.trajectory
     status = np.asarray(tr["status"])
     assert list(np.flatnonzero(status == Status.ERROR)) == [1, 3]
     assert res.n_fallback == 2
+    assert Status.describe(status) == {"OK": N - 2, "FALLBACK": 0, "ERROR": 2}
+    assert "raised" in Status(int(status[1])).message
     # a raising controller gets the safe action
     u1 = np.asarray(tr.array(signals.CONTROLS))[1]
     assert_allclose(u1, SAFE_ACTION)
@@ -138,7 +190,7 @@ def test_python_controller_failures_and_projection(setup):
     assert np.all(np.asarray(tr["solve_time_s"]) > 0)
 
 
-def test_ranges_only_admissible_set_keeps_rb_tanks(setup):
+def test_ranges_only_admissible_set_keeps_rb_tanks():
     u = jnp.asarray([20.0] * 4 + [40.0] * 4 + [40.0])
     proj, moved = AdmissibleSet().project(u)
     assert bool(moved) and float(proj[4]) == 35.0
@@ -149,8 +201,9 @@ def test_ranges_only_admissible_set_keeps_rb_tanks(setup):
 
 
 def test_bad_arguments(setup):
-    params, drivers = setup
-    with pytest.raises(ValueError, match="n_blocks must be >= 1"):
-        run_closed_loop(RULE_BASED["rb20"], params, drivers, n_blocks=0)
-    with pytest.raises(ValueError, match="drivers cover"):
-        run_closed_loop(RULE_BASED["rb20"], params, drivers, n_blocks=10_000)
+    with pytest.raises(ValueError, match="run_closed_loop: n_blocks: expected an int >= 1, got 0"):
+        run(RULE_BASED["rb20"], setup, n_blocks=0)
+    with pytest.raises(ValueError, match="weather: covers .* the run needs weather from"):
+        run(RULE_BASED["rb20"], setup, n_blocks=10_000)
+    with pytest.raises(ValueError, match="start: expected a local time string"):
+        run(RULE_BASED["rb20"], setup, start=[1.0])

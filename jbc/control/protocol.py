@@ -18,20 +18,37 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-from dataclasses import dataclass, field
-from typing import Any, Protocol
+from dataclasses import field
+from typing import Any, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jbc.pytree import Struct
 
 
 class Status(enum.IntEnum):
-    """Outcome of one controller step (recorded per step by the runner)."""
+    """Outcome of one controller (or solver) step, recorded per step; each member carries its message.
 
-    OK = 0  #: the controller's own action
-    FALLBACK = 1  #: its solver failed or did not converge; a safe action was used
-    ERROR = 2  #: it raised; the runner applied the fallback action
+    ``Status(code).message`` explains a recorded code (the codes are data:
+    arrays inside ``jit``, ints in trajectories).
+    """
+
+    def __new__(cls, value: int, message: str):
+        obj = int.__new__(cls, value)
+        obj._value_ = value
+        obj.message = message
+        return obj
+
+    OK = 0, "the controller's own action"
+    FALLBACK = 1, "the controller's solver failed or did not converge; it applied a safe action"
+    ERROR = 2, "the controller raised or returned an unusable action; the runner applied the safe action"
+
+    @classmethod
+    def describe(cls, codes) -> dict[str, int]:
+        """How often each status occurs in ``codes`` (an array of recorded codes): ``{name: count}``."""
+        c = np.asarray(codes).astype(int).ravel()
+        return {s.name: int(np.sum(c == s)) for s in cls}
 
 
 class StepInfo(Struct):
@@ -89,11 +106,18 @@ class Forecast(Struct):
         return int(self.values.shape[-2])
 
 
+@runtime_checkable
 class Controller(Protocol):
+    """A controller (module docstring): rule-based, MPC, or any object of this shape."""
+
     name: str
     horizon: int
     jittable: bool
 
-    def init(self) -> Any: ...
+    def init(self) -> Any:
+        """The controller's initial state (a pytree of arrays; ``()`` if none)."""
+        ...
 
-    def act(self, state: Any, observation: Observation, forecast: Forecast) -> tuple[jax.Array, Any, StepInfo]: ...
+    def act(self, state: Any, observation: Observation, forecast: Forecast) -> tuple[jax.Array, Any, StepInfo]:
+        """``(u_c [9], state, info)`` for the next block."""
+        ...

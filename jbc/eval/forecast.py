@@ -23,9 +23,7 @@ import numpy as np
 
 from jbc import signals
 from jbc.eval.tables import format_table
-
-#: Columns of a model's observed past, in order: inputs u (12), outputs y (8), p_th (1).
-MODEL_CHANNELS: tuple[str, ...] = signals.MODEL_INPUTS + signals.OUTPUTS + signals.NONLINEAR
+from jbc.models.protocol import MODEL_CHANNELS, Predictor
 WINDOWS = {"one hour": 4, "one day": 96}
 
 
@@ -67,13 +65,13 @@ def _forecast_all(model, data, starts, *, m, n_past):
     return jax.vmap(one)(starts)
 
 
-def forecast_windows(model, traj, m: int, *, n_past: int = 96):
+def forecast_windows(model: Predictor, traj, m: int, *, n_past: int = 96):
     """Predictions and observations on every window of ``m`` steps of ``traj``.
 
     Args:
-      model: a predictor pytree with ``init_state(past [n_past, 21])`` and
-        ``predict(state, u [m, 12]) -> (y [m, 8], z [m, 1])`` (pure JAX;
-        `MODEL_CHANNELS` order for the past).
+      model: a `jbc.models.protocol.Predictor` (``init_state(past [n_past, 21])``,
+        ``predict(state, u [m, 12]) -> (y [m, 8], z [m, 1])``; `MODEL_CHANNELS`
+        order for the past).
       traj: a 15-minute `Trajectory` holding `MODEL_CHANNELS`.
       m: window length, steps.
       n_past: observed steps before each window.
@@ -92,7 +90,7 @@ def forecast_windows(model, traj, m: int, *, n_past: int = 96):
     return np.asarray(y_hat), np.asarray(z_hat), obs[..., n_u:n_u + n_y], obs[..., n_u + n_y:]
 
 
-def forecast_errors(model, traj, m: int, *, n_past: int = 96) -> ForecastErrors:
+def forecast_errors(model: Predictor, traj, m: int, *, n_past: int = 96) -> ForecastErrors:
     """MAE and sMRAE of temperatures and power over all windows of ``m`` steps."""
     y_hat, z_hat, y, z = forecast_windows(model, traj, m, n_past=n_past)
     return ForecastErrors(mae_t=float(np.mean(np.abs(y_hat - y))), mae_p=float(np.mean(np.abs(z_hat - z))),
@@ -100,7 +98,7 @@ def forecast_errors(model, traj, m: int, *, n_past: int = 96) -> ForecastErrors:
                           t_errors=(y_hat - y).reshape(-1), p_errors=(z_hat - z).reshape(-1))
 
 
-def evaluate_models(models: dict, traj, *, windows: dict = WINDOWS, n_past: int = 96) -> dict:
+def evaluate_models(models: dict[str, Predictor], traj, *, windows: dict = WINDOWS, n_past: int = 96) -> dict:
     """``{model name: {window name: ForecastErrors}}`` for each model and window length."""
     return {name: {w: forecast_errors(mdl, traj, m, n_past=n_past) for w, m in windows.items()}
             for name, mdl in models.items()}

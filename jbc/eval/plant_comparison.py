@@ -1,39 +1,14 @@
-"""The JAX plant against EnergyPlus under identical controls: a table and one figure per run.
+"""Two plants under identical controls, side by side: the error table and one figure per run.
 
-Each control set is one open-loop sequence applied to both plants from
-the same start, after the same warm-up (the first day under the first
-controls): the four rule-based controllers (their setpoints depend only on
-the outdoor temperature, so the sequence is the same on both plants) and a
-seeded random piecewise-constant excitation
-(`jbc.sims.excitation.piecewise_constant`).
+The runs come from `jbc.experiments.plant_comparison.compare_plants`.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
 
-import jax
 import numpy as np
 
 from jbc.eval.tables import format_table
-
-CONTROL_SETS = ("rb19", "rb19_5", "rb20", "rb21", "random")
-
-
-def comparison_controls(name: str, t_out, n_blocks: int, *, seed: int = 0, substeps: int = 5) -> np.ndarray:
-    """The open-loop controls ``[n_blocks, 9]`` of one control set.
-
-    ``t_out`` is the outdoor temperature per plant step from the start
-    (what a rule-based controller would observe).
-    """
-    from jbc.control.rule_based import RULE_BASED, open_loop_controls
-    from jbc.sims.excitation import piecewise_constant
-
-    if name == "random":
-        return np.asarray(piecewise_constant(jax.random.key(seed), n_blocks))
-    if name not in RULE_BASED:
-        raise ValueError(f"control set {name!r}: expected one of {CONTROL_SETS}")
-    return np.asarray(open_loop_controls(RULE_BASED[name], t_out, substeps))[:n_blocks]
 
 
 def format_comparison_table(rows: dict, *, title: str = "") -> str:
@@ -78,56 +53,3 @@ def plot_comparison(jax_traj, ep_traj, path, *, title: str = "") -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def compare_plants(model, weather, *, start: str = "02-01", days: int = 14, control_sets=CONTROL_SETS,
-                   seed: int = 0, params=None, out: str | Path | None = None, mapping=None,
-                   progress: bool = False) -> tuple[dict, dict]:
-    """Drive both plants with each control set; errors of the JAX plant against EnergyPlus.
-
-    Args:
-      model: the EnergyPlus model (IDF path or `jbc.sims.energyplus.Idf`).
-      weather: EPW path (both plants read it).
-      start, days: the period (whole days from local midnight).
-      control_sets: names from `CONTROL_SETS`.
-      seed: seed of the random excitation.
-      params: JAX `PlantParams` (default `jbc.sims.plant.energyplus_params`).
-      out: folder for ``<set>_{jax,energyplus}.h5`` and ``<set>.png`` (optional).
-      mapping: EnergyPlus mapping (default: Energym apartments).
-
-    Returns:
-      ``({set: plant_errors dict}, {set: (jax_traj, ep_traj)})``.
-    """
-    from jbc import calendar
-    from jbc.sims import plant
-    from jbc.sims.energyplus import EnergyPlusPlant
-    from jbc.sims.plant.fidelity import plant_errors, run_open_loop
-    from jbc.sims.weather import read_epw
-
-    params = plant.energyplus_params() if params is None else params
-    w = read_epw(weather)
-    off = float(w.location.utc_offset_h)
-    t0 = calendar.parse_local_time(start, year=calendar.year_of(float(w.start_s), off), utc_offset_h=off,
-                                   field="start")
-    n = int(days) * 96
-    t_out = np.asarray(plant.make_drivers(params, w.between(t0, t0 + n * plant.CONTROL_STEP_S)).t_out)
-    out = Path(out) if out is not None else None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-    errors, runs = {}, {}
-    sim = jax.jit(plant.simulate)
-    with EnergyPlusPlant(model, mapping=mapping) as ep:
-        for name in control_sets:
-            u = comparison_controls(name, t_out, n, seed=seed, substeps=plant.SUBSTEPS)
-            ep_traj = ep.simulate(u, start, weather, progress=progress)
-            jax_traj = run_open_loop(params, u, w, t0, simulate_fn=sim)
-            errors[name] = plant_errors(jax_traj, ep_traj)
-            runs[name] = (jax_traj, ep_traj)
-            if out is not None:
-                attrs = {"controls": name, "weather": Path(weather).name, "start": start, "days": int(days),
-                         "seed": seed}
-                jax_traj.to_hdf5(out / f"{name}_jax.h5", attrs={**attrs, "plant": "jax"})
-                ep_traj.to_hdf5(out / f"{name}_energyplus.h5", attrs={**attrs, "plant": "energyplus"})
-                plot_comparison(jax_traj, ep_traj, out / f"{name}.png",
-                                title=f"{name}: JAX plant (dashed) and EnergyPlus, {days} days from {start}")
-    return errors, runs

@@ -1,17 +1,18 @@
 """The EnergyPlus model of the building as a plant of jbc, stepped in 15-minute blocks.
 
     with EnergyPlusPlant("Apartments_heavy_th.idf") as ep:
-        obs = ep.reset("02-01", days=59, weather="ESP_Barcelona.081810_IWEC.epw")
+        obs = ep.open_run("02-01", days=59, weather="ESP_Barcelona.081810_IWEC.epw")
         for _ in range(ep.n_blocks):
             obs = ep.step(u_c)
 
-Each `reset` prepares a copy of the model in a temporary run folder (an
+It implements the plant role (`jbc.sims.interface.Plant`: `reset`,
+`advance`, `simulate`) on top of that stateful run. Each run prepares a copy of the model in a temporary run folder (an
 EnergyPlus 9.5 model is upgraded on the way, `jbc.sims.energyplus.upgrade`;
 the run period, its calendar year and the zone timestep are set by jbc) and
 starts EnergyPlus in a worker process (a fresh interpreter running
 `jbc.sims.energyplus.engine`), so runs in several processes or plants never
 share state. EnergyPlus warms up
-on the first day under ``u_warmup``; `reset` returns the observation at
+on the first day under ``u_warmup``; `open_run` returns the observation at
 the start, `step` applies 9 setpoints for one block and returns the
 observation at its end: values in `jbc.sims.plant.PLANT_CHANNELS` order
 and units (NaN where the mapping gives no variable). An EnergyPlus failure
@@ -34,8 +35,10 @@ from tqdm.auto import tqdm
 
 from jbc import calendar, constraints, signals
 from jbc.signals import Trajectory
+from jbc.sims.weather import Weather
 from jbc.sims.energyplus import idf as _idf
 from jbc.sims.energyplus.mapping import Mapping, load_mapping
+from jbc.sims.interface import Episode
 from jbc.sims.plant.drivers import CONTROL_STEP_S
 from jbc.sims.plant.outputs import PLANT_CHANNELS, PLANT_UNITS
 
@@ -99,12 +102,20 @@ class EnergyPlusPlant:
       timeout_s: longest wait for EnergyPlus to answer one request (the
         warm-up is the longest), seconds.
       keep_run_dir: keep the run folder after `close` (for inspection).
+      forecast_params: `jbc.sims.plant.PlantParams` from which `reset`
+        computes the exogenous forecasts (default
+        `jbc.sims.plant.energyplus_params`, the model's own PV), so they
+        follow EnergyPlus' inputs closely but not exactly.
     """
 
+    name = "EnergyPlus plant"
     channels = PLANT_CHANNELS
+    control_step_s = CONTROL_STEP_S
+    jittable = False
+    resumable = False
 
     def __init__(self, model, *, mapping: Mapping | str | Path | None = None, timeout_s: float = 600.0,
-                 keep_run_dir: bool = False):
+                 keep_run_dir: bool = False, forecast_params=None):
         _require_energyplus()
         if isinstance(model, _idf.Idf):
             self._model, self._model_name = model, "<Idf>"
@@ -116,14 +127,57 @@ class EnergyPlusPlant:
         self.mapping = mapping if isinstance(mapping, Mapping) else load_mapping(mapping)
         self.timeout_s = float(timeout_s)
         self.keep_run_dir = keep_run_dir
+        self.forecast_params = forecast_params
         self._proc = self._conn = self._run_dir = self._log = None
         self.run_dir: Path | None = None
         self.start_s = self.utc_offset_h = None
         self.n_blocks = self.block = 0
         self._u = None
 
+    # -- the plant role ---------------------------------------------------------
+    @property
+    def plant_step_s(self) -> float:
+        """EnergyPlus' zone timestep, s."""
+        return CONTROL_STEP_S / self.mapping.zone_steps_per_block
+
+    def reset(self, weather, start_s: float, n_blocks: int, *, horizon: int = 0, u_warmup=None) -> Episode:
+        """Start a run of ``n_blocks`` blocks (whole days) from ``start_s`` (local midnight, UTC POSIX s).
+
+        EnergyPlus warms up under ``u_warmup``; the episode's forecasts come
+        from the same weather through `jbc.sims.plant.make_drivers` with
+        ``forecast_params``. The state lives in the worker: ``state`` and
+        ``inputs`` are ``None``.
+        """
+        from jbc.sims.plant import PLANT_STEP_S, energyplus_params, make_drivers
+        from jbc.sims.plant.jax_plant import as_weather, forecast_table
+
+        if int(n_blocks) != n_blocks or n_blocks < 1 or n_blocks % 96:
+            raise ValueError(f"n_blocks: the EnergyPlus plant runs whole days (a positive multiple of 96 blocks), "
+                             f"got {n_blocks}")
+        w = as_weather(weather)
+        off = float(w.location.utc_offset_h)
+        year = calendar.year_of(float(start_s), off)
+        first_day = str(calendar.to_datetime64(float(start_s), off))[:10]
+        if (float(start_s) + off * 3600.0) % 86400.0:
+            raise ValueError(f"start: EnergyPlus runs begin at local midnight; got "
+                             f"{calendar.to_datetime64(float(start_s), off)}")
+        params = energyplus_params() if self.forecast_params is None else self.forecast_params
+        fine = w.resample(PLANT_STEP_S)
+        t_end = min(float(start_s) + (int(n_blocks) + max(horizon, 1)) * CONTROL_STEP_S, float(fine.times_s()[-1]))
+        table = forecast_table(make_drivers(params, fine.between(float(start_s), t_end)), int(n_blocks), horizon)
+        values = self.open_run(first_day, int(n_blocks) // 96, weather, u_warmup=u_warmup, year=year)
+        return Episode(state=None, values=values, inputs=None, forecast=table, start_s=float(start_s),
+                       utc_offset_h=off)
+
+    def advance(self, inputs, state, u_c, block) -> tuple[None, np.ndarray]:
+        """The next block of the run under ``u_c [9]`` (`step`); ``inputs``, ``state`` and ``block`` are not read."""
+        return None, self.step(np.asarray(u_c))
+
+    def metadata(self) -> dict:
+        return dict(plant="energyplus", plant_model=self._model_name)
+
     # -- life cycle ---------------------------------------------------------
-    def reset(self, start: str, days: int, weather, *, u_warmup=None, year: int | None = None) -> np.ndarray:
+    def open_run(self, start: str, days: int, weather, *, u_warmup=None, year: int | None = None) -> np.ndarray:
         """Start a run of ``days`` whole days from ``start`` (local midnight); the observation at the start.
 
         Args:
@@ -139,7 +193,7 @@ class EnergyPlusPlant:
           ``[len(channels)]`` values at the start (end of the last warm-up block).
         """
         from jbc.constraints import SAFE_ACTION
-        from jbc.sims.weather import Weather, read_epw, write_epw
+        from jbc.sims.weather import read_epw, write_epw
 
         self.close()
         if int(days) != days or days < 1:
@@ -190,9 +244,10 @@ class EnergyPlusPlant:
     def step(self, u_c) -> np.ndarray:
         """Apply ``u_c [9]`` (degC) for the next block; the values at its end."""
         if self._proc is None:
-            raise RuntimeError("EnergyPlusPlant.step: no run in progress (call reset)")
+            raise RuntimeError("EnergyPlusPlant.step: no run in progress (call reset or open_run)")
         if self.block >= self.n_blocks:
-            raise RuntimeError(f"EnergyPlusPlant.step: the run's {self.n_blocks} blocks are done (call reset)")
+            raise RuntimeError(f"EnergyPlusPlant.step: the run's {self.n_blocks} blocks are done (call reset or "
+                               "open_run)")
         u = np.asarray(u_c, float).reshape(-1)
         if u.shape != (_N_CONTROLS,) or not np.all(np.isfinite(u)):
             raise ValueError(f"u_c: expected {_N_CONTROLS} finite values, got {u_c!r}")
@@ -202,24 +257,61 @@ class EnergyPlusPlant:
         self.block += 1
         return out
 
-    def simulate(self, u_c, start: str, weather, *, u_warmup=None, progress: bool = False) -> Trajectory:
-        """Open loop: apply ``u_c [96 * days, 9]`` block by block from ``start``; the 15-minute `Trajectory`.
+    def simulate(self, u_c, weather, start_s, *, warmup_days: int = 7, u_warmup=None,
+                 progress: bool = False) -> Trajectory:
+        """Open loop: apply ``u_c [K, 9]`` block by block from ``start_s``; the 15-minute `Trajectory`.
 
-        ``u_warmup`` defaults to ``u_c[0]`` (EnergyPlus' warm-up days run
-        under it). Channels: `recorded_channels`, in the units of
+        ``start_s`` (UTC POSIX s, or a local date ``"02-01"`` / ``"2017-02-01"``)
+        is a local midnight. ``u_c`` is padded with its last row to whole
+        days and the result cut back; EnergyPlus warms up under ``u_warmup``
+        (default ``u_c[0]``; ``warmup_days`` is EnergyPlus' own and not used)
+        and runs one calendar year per run, so a run across 1 January
+        restarts EnergyPlus. Channels: `recorded_channels`, in the units of
         `jbc.sims.plant.simulate`'s.
         """
+        from jbc.sims.plant.jax_plant import as_weather
+
         u = np.asarray(u_c, float)
+        if u.ndim != 2 or u.shape[0] < 1:
+            raise ValueError(f"u_c: expected [K, 9] controls (K >= 1), got shape {u.shape}")
         constraints.check_controls(u, name="u_c", tank_rule=False)
-        if u.ndim != 2 or u.shape[0] % 96:
-            raise ValueError(f"u_c: expected [96 * days, 9] (whole days of 15-minute blocks), got {u.shape}")
-        self.reset(start, u.shape[0] // 96, weather, u_warmup=u[0] if u_warmup is None else u_warmup)
+        w = as_weather(weather)
+        off = float(w.location.utc_offset_h)
+        if isinstance(start_s, str):
+            start_s = calendar.parse_local_time(start_s, year=calendar.year_of(float(w.start_s), off),
+                                                utc_offset_h=off, field="start")
+        local0 = calendar.to_datetime64(float(start_s), off)
+        if (float(start_s) + off * 3600.0) % 86400.0:
+            raise ValueError(f"start: EnergyPlus runs begin at local midnight; got {local0}")
+        k = u.shape[0]
+        days = -(-k // 96)
+        w.check_covers(float(start_s), float(start_s) + days * 86400.0, what="weather")
+        u = np.concatenate([u, np.repeat(u[-1:], days * 96 - k, axis=0)])
+        path = None if isinstance(weather, Weather) else weather
+        parts, d0 = [], 0
+        while d0 < days:  # one EnergyPlus run per calendar year
+            day0 = local0.astype("datetime64[D]") + np.timedelta64(d0, "D")
+            year = int(str(day0)[:4])
+            d1 = min(days, d0 + int((np.datetime64(f"{year + 1}-01-01") - day0).astype(int)))
+            if path is not None:
+                wy = path
+            else:
+                wy = w.between(f"{year}-01-01", f"{year + 1}-01-01") if w.n_steps * w.step_s > 366 * 86400.0 else w
+            part = u[d0 * 96:d1 * 96]
+            parts.append(self._run_days(part, str(day0), wy, u_warmup=part[0] if u_warmup is None else u_warmup,
+                                        progress=progress))
+            d0 = d1
+        return signals.concatenate(parts).isel(0, k)
+
+    def _run_days(self, u, day: str, weather, *, u_warmup, progress: bool) -> Trajectory:
+        """One run of whole days ``u [96 d, 9]`` from local midnight ``day``."""
+        self.open_run(day, u.shape[0] // 96, weather, u_warmup=u_warmup)
         rows = [self.step(x) for x in tqdm(u, disable=not progress, unit="block", desc="EnergyPlus")]
         t0 = self.start_s
         self.close()
-        every = Trajectory(np.array(rows), PLANT_CHANNELS, PLANT_UNITS, t0 + CONTROL_STEP_S, CONTROL_STEP_S,
-                           self.utc_offset_h)
-        return every.select(self.recorded_channels)
+        keep = [PLANT_CHANNELS.index(c) for c in self.recorded_channels]  # the others are NaN
+        return Trajectory(np.array(rows)[:, keep], self.recorded_channels, tuple(PLANT_UNITS[i] for i in keep),
+                          t0 + CONTROL_STEP_S, CONTROL_STEP_S, self.utc_offset_h)
 
     @property
     def recorded_channels(self) -> tuple[str, ...]:

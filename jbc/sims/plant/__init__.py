@@ -5,6 +5,7 @@ hot-water tanks, schedules and PV. Modules: `params` (every default and its
 source), `loads` (IDF schedules), `drivers` (exogenous inputs per step),
 `envelope`, `fancoils`, `heatpump`, `tanks`, `switching` (the physics),
 `core` (state, step, advance, simulate), `outputs` (channels),
+`jax_plant` (`JaxPlant`: the plant role of `jbc.sims.interface.Plant`),
 `fidelity` (running like an EnergyPlus trace).
 """
 
@@ -27,6 +28,7 @@ from jbc.sims.plant.drivers import (
     drivers_to_blocks,
     make_drivers,
 )
+from jbc.sims.plant.jax_plant import JaxPlant
 from jbc.sims.plant.outputs import DIAGNOSTICS, PLANT_CHANNELS, PLANT_UNITS, StepOut
 from jbc.sims.plant.params import (
     EnvelopeParams,
@@ -51,6 +53,7 @@ __all__ = [
     "GainParams",
     "GroundParams",
     "HeatPumpParams",
+    "JaxPlant",
     "LoopParams",
     "PLANT_CHANNELS",
     "PLANT_STEP_S",

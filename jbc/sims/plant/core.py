@@ -23,7 +23,6 @@ a host loop, passing the returned state on (the result is identical).
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
@@ -161,7 +160,7 @@ def _block(params, op, state, u_c, d_block: Drivers):
     def body(s, d):
         return _step(params, op, s, u_c, d)
 
-    state, outs = jax.lax.scan(body, state, d_block, unroll=SUBSTEPS)
+    state, outs = jax.lax.scan(body, state, d_block)  # unrolling: 2x the compile time for 20 % less run time
     return state, block_values(u_c, d_block, outs)
 
 

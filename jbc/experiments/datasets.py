@@ -30,26 +30,21 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import math
 from collections.abc import Mapping
-from pathlib import Path
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
 
 from jbc import calendar, constraints, signals
 from jbc._hdf5 import atomic_write, open_checked
 from jbc._validation import check_int
 from jbc.signals import Trajectory
 from jbc.sims import excitation
-from jbc.sims.energyplus.plant import EnergyPlusPlant
-from jbc.sims.plant.core import initial_state, simulate_chunked
-from jbc.sims.plant.drivers import CONTROL_STEP_S, PLANT_STEP_S, SUBSTEPS, make_drivers
-from jbc.sims.plant.params import PlantParams, default_params
-from jbc.sims.weather import Weather, read_epw, synthetic_weather
+from jbc.sims.interface import CONTROL_STEP_S, Plant
+from jbc.sims.plant.drivers import PLANT_STEP_S
+from jbc.sims.plant.jax_plant import JaxPlant, as_weather
+from jbc.sims.weather import Weather, synthetic_weather
 
 __all__ = [
     "Dataset",
@@ -95,25 +90,14 @@ def excitation_key(seed: int, dataset: str) -> jax.Array:
 # -- generate ---------------------------------------------------------------------------------------------
 
 
-def generate(u_c, weather, start, *, plant="jax", params: PlantParams | None = None, warmup_days: int = 7,
-             progress: bool = True, piece_days: int = 365, chunk_blocks: int = BLOCKS_PER_DAY) -> Trajectory:
-    """Run a plant open loop under ``u_c`` from ``start``; the 15-minute trajectory.
+def generate(u_c, weather, start, *, plant: Plant | None = None, warmup_days: int = 7,
+             progress: bool = True) -> Trajectory:
+    """Run a plant open loop under ``u_c`` from ``start``; the 15-minute trajectory (`Plant.simulate`).
 
-    JAX plant (``plant="jax"``): ``warmup_days`` repetitions of the first
-    day under ``u_c[0]`` (EnergyPlus' warm-up, as
-    `jbc.sims.plant.fidelity.run_open_loop`), then the controls. Long runs go
-    in pieces of ``piece_days`` carrying the plant state, so memory stays
-    bounded (a year of 3-minute drivers is about 50 MB), each piece through
-    `jbc.sims.plant.simulate_chunked` in chunks of ``chunk_blocks`` (one
-    compiled program serves every run: the last chunk is padded with the
-    last control and cut off). Each piece's drivers are computed from the
-    weather with a two-sample margin, so the pieces join seamlessly.
-
-    EnergyPlus (``plant`` an `jbc.sims.energyplus.EnergyPlusPlant`): whole
-    days from local midnight, so ``u_c`` is padded with its last row to
-    whole days and the result cut back; EnergyPlus runs its own warm-up
-    under ``u_c[0]`` (``warmup_days`` is not used) and one calendar year per
-    run, so a multi-year run restarts EnergyPlus each 1 January.
+    The JAX plant first runs ``warmup_days`` repetitions of the first day
+    under ``u_c[0]`` (EnergyPlus' warm-up; `jbc.sims.plant.JaxPlant.simulate`);
+    EnergyPlus runs its own warm-up and whole days from local midnight
+    (`jbc.sims.energyplus.EnergyPlusPlant.simulate`).
 
     Args:
       u_c: controls ``[K, 9]`` (`jbc.signals.CONTROLS` order, degC) within
@@ -123,26 +107,22 @@ def generate(u_c, weather, start, *, plant="jax", params: PlantParams | None = N
       start: start of the first block: local standard time (``"02-01"``,
         ``"2017-02-01 06:00"``; a date without a year takes the weather's
         first year) or UTC POSIX seconds.
-      plant: ``"jax"`` or an `EnergyPlusPlant`.
-      params: `jbc.sims.plant.PlantParams` of the JAX plant (default
-        `jbc.sims.plant.default_params`).
+      plant: a `jbc.sims.interface.Plant` (default: `jbc.sims.plant.JaxPlant`
+        with the default parameters).
       warmup_days: warm-up days of the JAX plant (0: start from
         `jbc.sims.plant.initial_state`).
       progress: show a progress bar (tqdm) over blocks.
-      piece_days: days per piece of a JAX run (rounded up to whole chunks).
-      chunk_blocks: blocks per compiled chunk of a JAX run.
 
     Returns:
       `Trajectory` ``[K, n]`` stamped at block ends (the first at ``start +
-      15 min``): every `jbc.sims.plant.PLANT_CHANNELS` for the JAX plant,
-      the plant's ``recorded_channels`` for EnergyPlus.
+      15 min``) of the plant's ``recorded_channels``.
 
     Raises:
       ValueError: a malformed argument (the message names it), or weather
         that does not cover the run.
     """
     u = _checked_controls(u_c)
-    w = _checked_weather(weather)
+    w = as_weather(weather)
     t0 = _start_seconds(start, w)
     origin = float(w.start_s) - float(w.step_s)  # the 3-minute plant steps end at origin + n 180 s
     n = (t0 - origin) / PLANT_STEP_S
@@ -151,113 +131,25 @@ def generate(u_c, weather, start, *, plant="jax", params: PlantParams | None = N
         raise ValueError(f"start: {calendar.to_datetime64(t0, off)} is not on the 3-minute plant grid of the weather "
                          f"(steps end at {calendar.to_datetime64(origin, off)} + n 180 s)")
     warm = check_int("warmup_days", warmup_days, 0)
-    check_int("piece_days", piece_days, 1)
-    check_int("chunk_blocks", chunk_blocks, 1)
-    if isinstance(plant, EnergyPlusPlant):
-        if params is not None:
-            raise ValueError("params: the EnergyPlus plant takes its parameters from its model; pass params "
-                             "only with plant='jax'")
-        return _generate_energyplus(plant, u, weather if not isinstance(weather, Weather) else None, w, t0,
-                                    progress)
-    if not (isinstance(plant, str) and plant == "jax"):
-        raise ValueError(f"plant: expected 'jax' or an EnergyPlusPlant, got {plant!r}")
-    p = default_params() if params is None else params
-    if not isinstance(p, PlantParams):
-        raise ValueError(f"params: expected a jbc.sims.plant.PlantParams, got {type(p).__name__}")
-    return _generate_jax(p, u, w, t0, warm, progress, piece_days, chunk_blocks)
+    plant = _checked_plant(plant)
+    return plant.simulate(u, weather if not isinstance(weather, Weather) else w, t0, warmup_days=warm,
+                          progress=progress)
 
 
-def _generate_jax(params, u, w, t0, warmup_days, progress, piece_days, chunk) -> Trajectory:
-    k = u.shape[0]
-    need_end = t0 + max(k * CONTROL_STEP_S, BLOCKS_PER_DAY * CONTROL_STEP_S if warmup_days else 0.0)
-    _check_coverage(w, t0, need_end)
-    piece = chunk * math.ceil(BLOCKS_PER_DAY * piece_days / chunk)
-    n_warm = BLOCKS_PER_DAY * warmup_days
-    bar = tqdm(total=n_warm + k, unit="block", desc="plant", disable=not progress)
-    done = [0]
-
-    def callback(offset):
-        def update(i, _total):  # a padded last chunk runs past the end: clamp
-            target = min(offset + i, n_warm + k)
-            bar.update(target - done[0])
-            done[0] = target
-        return update
-
-    state = initial_state(params)
-    parts = []
-    try:
-        for b0 in range(0, k, piece):
-            n = min(piece, k - b0)
-            n_run = chunk * math.ceil(n / chunk)  # the last piece is padded to whole chunks
-            d = _drivers(params, w, t0 + b0 * CONTROL_STEP_S, n_run)
-            if b0 == 0 and warmup_days:
-                day = d if n_run >= BLOCKS_PER_DAY and _covers(w, t0, BLOCKS_PER_DAY) else \
-                    _drivers(params, w, t0, BLOCKS_PER_DAY)
-                d_warm = day.isel(0, SUBSTEPS * BLOCKS_PER_DAY).tile(warmup_days)
-                state, _ = simulate_chunked(params, state, np.repeat(u[:1], n_warm, axis=0), d_warm,
-                                            chunk_blocks=chunk, callback=callback(0))
-            u_run = np.concatenate([u[b0:b0 + n], np.repeat(u[b0 + n - 1:b0 + n], n_run - n, axis=0)])
-            state, traj = simulate_chunked(params, state, u_run, d, chunk_blocks=chunk,
-                                           callback=callback(n_warm + b0))
-            parts.append(traj.isel(0, n))
-    finally:
-        bar.close()
-    return signals.concatenate(parts)
-
-
-def _covers(w: Weather, t0: float, n_blocks: int) -> bool:
-    return t0 + n_blocks * CONTROL_STEP_S <= float(w.times_s()[-1]) + 1e-6
-
-
-def _drivers(params, w: Weather, t0: float, n_blocks: int):
-    """Drivers of ``n_blocks`` blocks from ``t0``, from weather with a margin; the tail beyond it repeats."""
-    margin = 2.0 * w.step_s  # resampling sees the neighbours of each end, as inside a longer run
-    t1 = min(t0 + n_blocks * CONTROL_STEP_S, float(w.times_s()[-1]))
-    d = make_drivers(params, w.between(t0 - margin, t1 + margin))
-    i0 = (t0 + PLANT_STEP_S - d.start_s) / PLANT_STEP_S
-    if abs(i0 - round(i0)) > 1e-6 or round(i0) < 0:
-        raise ValueError(f"start: {calendar.to_datetime64(t0, w.location.utc_offset_h)} is not on the 3-minute "
-                         f"plant grid of the weather (its steps end at multiples of 180 s from "
-                         f"{calendar.to_datetime64(d.start_s, w.location.utc_offset_h)})")
-    i0 = round(i0)
-    n_steps = SUBSTEPS * n_blocks
-    d = d.isel(i0, i0 + n_steps)
-    short = n_steps - d.n_steps
-    if short > 0:  # padding past the weather's end: results there are cut off
-        d = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], short, axis=0)]), d)
-    return d
-
-
-def _generate_energyplus(ep: EnergyPlusPlant, u, weather_path, w: Weather, t0, progress) -> Trajectory:
-    off = float(w.location.utc_offset_h)
-    local0 = calendar.to_datetime64(t0, off)
-    if (t0 + off * 3600.0) % 86400.0:
-        raise ValueError(f"start: EnergyPlus runs begin at local midnight; got {local0}")
-    k = u.shape[0]
-    days = math.ceil(k / BLOCKS_PER_DAY)
-    _check_coverage(w, t0, t0 + days * 86400.0)
-    u = np.concatenate([u, np.repeat(u[-1:], days * BLOCKS_PER_DAY - k, axis=0)])
-    parts, d0 = [], 0
-    while d0 < days:  # one EnergyPlus run per calendar year
-        day0 = local0.astype("datetime64[D]") + np.timedelta64(d0, "D")
-        year = int(str(day0)[:4])
-        next_year = np.datetime64(f"{year + 1}-01-01")
-        d1 = min(days, d0 + int((next_year - day0).astype(int)))
-        if weather_path is not None:
-            wy = weather_path
-        else:
-            wy = w.between(f"{year}-01-01", f"{year + 1}-01-01") if w.n_steps * w.step_s > 366 * 86400.0 else w
-        traj = ep.simulate(u[d0 * BLOCKS_PER_DAY:d1 * BLOCKS_PER_DAY], str(day0), wy, progress=progress)
-        parts.append(traj)
-        d0 = d1
-    return signals.concatenate(parts).isel(0, k)
+def _checked_plant(plant) -> Plant:
+    if plant is None:
+        return JaxPlant()
+    if not isinstance(plant, Plant):
+        raise ValueError(f"plant: expected a jbc.sims.interface.Plant (jbc.sims.plant.JaxPlant, "
+                         f"jbc.sims.energyplus.EnergyPlusPlant), got {plant!r}")
+    return plant
 
 
 # -- the paper's sets --------------------------------------------------------------------------------------
 
 
-def lssnl_training_set(points: int, seed: int, *, weather=None, start="02-01", plant="jax",
-                       params: PlantParams | None = None, excitation_options: Mapping | None = None,
+def lssnl_training_set(points: int, seed: int, *, weather=None, start="02-01", plant: Plant | None = None,
+                       excitation_options: Mapping | None = None,
                        warmup_days: int = 7, progress: bool = True) -> Dataset:
     """The LSS-NL training data: a random-phase multisine run open loop over ``points`` blocks.
 
@@ -268,7 +160,7 @@ def lssnl_training_set(points: int, seed: int, *, weather=None, start="02-01", p
         synthetic Barcelona with seed ``seed``.
       weather: a `Weather` or EPW path instead of the synthetic default.
       start: first block's start (``"02-01"``: 1 February, local time).
-      plant, params, warmup_days, progress: as `generate`.
+      plant, warmup_days, progress: as `generate`.
       excitation_options: keyword arguments of
         `jbc.sims.excitation.multisine` over `LSSNL_EXCITATION` (its
         defaults with ``crest_iterations=30``: the plain random-phase
@@ -282,12 +174,12 @@ def lssnl_training_set(points: int, seed: int, *, weather=None, start="02-01", p
     n = check_int("points", points, 2)
     opts = {**LSSNL_EXCITATION, **dict(excitation_options or {})}
     u = excitation.multisine(excitation_key(seed, "lssnl_training"), n, **opts)
-    return _build("lssnl_training", u, seed, _seed(seed), weather, start, plant, params, warmup_days,
+    return _build("lssnl_training", u, seed, _seed(seed), weather, start, plant, warmup_days,
                   progress, excitation="multisine", excitation_options=opts, points=n)
 
 
 def neural_training_set(years: int = 7, seed: int = 0, *, weather=None, start="01-01", stop=None,
-                        plant="jax", params: PlantParams | None = None, hold_blocks: tuple[int, int] = (4, 96),
+                        plant: Plant | None = None, hold_blocks: tuple[int, int] = (4, 96),
                         warmup_days: int = 7, progress: bool = True) -> Dataset:
     """The encoder-decoder training data: random piecewise-constant setpoints over ``years`` years.
 
@@ -300,20 +192,20 @@ def neural_training_set(years: int = 7, seed: int = 0, *, weather=None, start="0
         after ``start`` (given, it overrides ``years``: e.g. a short set).
       hold_blocks: shortest and longest hold of a level, blocks
         (`jbc.sims.excitation.piecewise_constant`).
-      plant, params, warmup_days, progress: as `generate`.
+      plant, warmup_days, progress: as `generate`.
     """
     y = check_int("years", years, 1)
     hold = tuple(int(h) for h in hold_blocks)
     t0, t1, _ = _span(start, stop, weather, years=y)
     n = _n_blocks(t0, t1)
     u = excitation.piecewise_constant(excitation_key(seed, "neural_training"), n, hold_blocks=hold)
-    return _build("neural_training", u, seed, _seed(seed), weather, t0, plant, params, warmup_days, progress,
+    return _build("neural_training", u, seed, _seed(seed), weather, t0, plant, warmup_days, progress,
                   excitation="piecewise_constant", excitation_options=dict(hold_blocks=list(hold)), years=y,
                   start_text=start, stop_text=stop)
 
 
-def test_set(seed: int = 0, *, weather=None, start="01-01", stop="05-01", plant="jax",
-             params: PlantParams | None = None, profile_options: Mapping | None = None, warmup_days: int = 7,
+def test_set(seed: int = 0, *, weather=None, start="01-01", stop="05-01", plant: Plant | None = None,
+             profile_options: Mapping | None = None, warmup_days: int = 7,
              progress: bool = True) -> Dataset:
     """The evaluation data: `jbc.sims.excitation.test_profile` from ``start`` to ``stop`` (January-April).
 
@@ -324,20 +216,20 @@ def test_set(seed: int = 0, *, weather=None, start="01-01", stop="05-01", plant=
       weather: a `Weather` or EPW path instead.
       start, stop: the span, local time (default 1 January to 1 May: 11,520 blocks).
       profile_options: keyword arguments of `jbc.sims.excitation.test_profile`.
-      plant, params, warmup_days, progress: as `generate`.
+      plant, warmup_days, progress: as `generate`.
     """
     opts = dict(profile_options or {})
     t0, t1, _ = _span(start, stop, weather, years=None)
     n = _n_blocks(t0, t1)
     u = excitation.test_profile(excitation_key(seed, "test"), n, **opts)
-    return _build("test", u, seed, TEST_WEATHER_OFFSET + _seed(seed), weather, t0, plant, params, warmup_days,
+    return _build("test", u, seed, TEST_WEATHER_OFFSET + _seed(seed), weather, t0, plant, warmup_days,
                   progress, excitation="test_profile", excitation_options=opts, start_text=start, stop_text=stop)
 
 
 test_set.__test__ = False  # not a pytest test, whatever imports it
 
 
-def _build(name, u, seed, weather_seed, weather, start, plant, params, warmup_days, progress, **extra) -> Dataset:
+def _build(name, u, seed, weather_seed, weather, start, plant, warmup_days, progress, **extra) -> Dataset:
     u = np.asarray(u)
     if weather is None:
         t0 = _start_seconds(start, None)
@@ -349,13 +241,10 @@ def _build(name, u, seed, weather_seed, weather, start, plant, params, warmup_da
     else:
         w = weather
         weather_meta = dict(weather=str(weather) if not isinstance(weather, Weather) else "Weather",
-                            weather_location=_checked_weather(weather).location.name)
-    traj = generate(u, w, start, plant=plant, params=params, warmup_days=warmup_days, progress=progress)
-    if isinstance(plant, EnergyPlusPlant):
-        plant_meta = dict(plant="energyplus", plant_model=getattr(plant, "_model_name", ""))
-    else:
-        plant_meta = dict(plant="jax", plant_params="default_params" if params is None else "custom",
-                          warmup_days=int(warmup_days))
+                            weather_location=as_weather(weather).location.name)
+    plant = _checked_plant(plant)
+    traj = generate(u, w, start, plant=plant, warmup_days=warmup_days, progress=progress)
+    plant_meta = {**plant.metadata(), "warmup_days": int(warmup_days)}
     start_text = extra.pop("start_text", start)
     stop_text = extra.pop("stop_text", None)
     meta = dict(dataset=name, seed=_seed(seed), n_blocks=int(u.shape[0]),
@@ -400,7 +289,7 @@ def load_dataset(path) -> Dataset:
       ValueError: no such file, not HDF5, not a jbc dataset (format), a newer
         format version, or a corrupt or incomplete file.
     """
-    with open_checked(path, "load_dataset", FORMAT, FORMAT_VERSION, "jbc.sims.datasets.save_dataset") as f:
+    with open_checked(path, "load_dataset", FORMAT, FORMAT_VERSION, "jbc.experiments.datasets.save_dataset") as f:
         try:
             meta = json.loads(str(f.attrs["meta"]))
         except KeyError:
@@ -433,14 +322,6 @@ def _checked_controls(u_c) -> np.ndarray:
     return u
 
 
-def _checked_weather(weather) -> Weather:
-    if isinstance(weather, Weather):
-        return weather.validate()
-    if isinstance(weather, (str, Path)):
-        return read_epw(weather)
-    raise ValueError(f"weather: expected a jbc.sims.weather.Weather or an EPW path, got {type(weather).__name__}")
-
-
 def _default_offset() -> float:
     from jbc.sims.weather import BARCELONA
 
@@ -460,7 +341,7 @@ def _start_seconds(start, w: Weather | None) -> float:
 
 
 def _span(start, stop, weather, *, years: int | None) -> tuple[float, float, float]:
-    w = None if weather is None else _checked_weather(weather)
+    w = None if weather is None else as_weather(weather)
     off = _default_offset() if w is None else float(w.location.utc_offset_h)
     t0 = _start_seconds(start, w)
     if stop is None:
@@ -487,16 +368,6 @@ def _n_blocks(t0: float, t1: float) -> int:
     if abs(n - round(n)) > 1e-6:
         raise ValueError(f"start/stop: the span must be whole 15-minute blocks, got {n:g}")
     return round(n)
-
-
-def _check_coverage(w: Weather, t0: float, t1: float) -> None:
-    first = float(w.start_s) - float(w.step_s)
-    last = float(w.times_s()[-1])
-    if t0 < first - 1e-6 or t1 > last + 1e-6:
-        off = float(w.location.utc_offset_h)
-        show = lambda t: str(calendar.to_datetime64(t, off))
-        raise ValueError(f"weather: covers {show(first)} to {show(last)} (local standard time); the run needs "
-                         f"{show(t0)} to {show(t1)}")
 
 
 def _jsonable(value):

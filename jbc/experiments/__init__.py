@@ -1,0 +1,54 @@
+"""Pipelines of the study: the paper's data sets, closed-loop runs, identification, plant comparison, calibration.
+
+This file only re-exports what a researcher uses; each module holds more
+(`datasets`, `closed_loops`, `identification`, `plant_comparison`, `calibration`).
+"""
+
+from jbc.experiments.calibration import (
+    MULTIPLIERS,
+    CalibrationResult,
+    LossScales,
+    apply_multipliers,
+    calibrate,
+    log_multipliers,
+    score_runs,
+)
+from jbc.experiments.closed_loops import ControllerRuns, run_controllers
+from jbc.experiments.datasets import (
+    Dataset,
+    generate,
+    load_dataset,
+    lssnl_training_set,
+    neural_training_set,
+    save_dataset,
+    test_set,
+)
+from jbc.experiments.identification import PAPER_LSSNL, Identified, evaluate_files, identify_lss_nl
+from jbc.experiments.plant_comparison import CONTROL_SETS, compare_plants, comparison_controls
+
+
+__all__ = [
+    "CONTROL_SETS",
+    "CalibrationResult",
+    "ControllerRuns",
+    "Dataset",
+    "Identified",
+    "LossScales",
+    "MULTIPLIERS",
+    "PAPER_LSSNL",
+    "apply_multipliers",
+    "calibrate",
+    "compare_plants",
+    "comparison_controls",
+    "evaluate_files",
+    "generate",
+    "identify_lss_nl",
+    "load_dataset",
+    "log_multipliers",
+    "lssnl_training_set",
+    "neural_training_set",
+    "run_controllers",
+    "save_dataset",
+    "score_runs",
+    "test_set",
+]

@@ -1,0 +1,93 @@
+"""Closed-loop runs of several controllers on one plant: trajectories, figures and the KPI table.
+
+`run_controllers` is what ``jbc simulate`` does: each controller over the
+same period of the same weather on the same plant, each trajectory written
+as HDF5 with its KPIs, a figure per controller, and the KPI table (paper
+Table 2 columns plus energy totals) as Markdown. Runs on a resumable plant
+checkpoint to ``<out>/<name>.checkpoint.h5`` and resume from it when
+started again; the checkpoint is removed once the run is written.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from jbc import calendar
+from jbc.control.protocol import Controller
+from jbc.control.runner import ClosedLoopResult, run_closed_loop
+from jbc.eval.figures import plot_closed_loop
+from jbc.eval.kpi import ControlKPIs, control_kpis, format_kpi_table, kpis_as_dict
+from jbc.sims.interface import CONTROL_STEP_S, Plant
+from jbc.sims.plant.jax_plant import as_weather
+
+__all__ = ["ControllerRuns", "days_to_blocks", "run_controllers"]
+
+
+@dataclass(frozen=True)
+class ControllerRuns:
+    """What `run_controllers` returns.
+
+    Attributes:
+      kpis: `jbc.eval.kpi.ControlKPIs` by controller name (``"RB 20"``).
+      results: `jbc.control.runner.ClosedLoopResult` by controller name.
+      table: the Markdown KPI table (also in ``<out>/kpis.md``).
+    """
+
+    kpis: dict[str, ControlKPIs]
+    results: dict[str, ClosedLoopResult]
+    table: str
+
+
+def days_to_blocks(name: str, days: float) -> int:
+    """``days`` as a number of 15-minute blocks (``ValueError`` naming ``name`` unless finite and >= 0)."""
+    if isinstance(days, bool) or not isinstance(days, (int, float)) or not math.isfinite(days) or days < 0:
+        raise ValueError(f"{name}: expected a finite number of days >= 0, got {days!r}")
+    return int(round(days * 86400.0 / CONTROL_STEP_S))
+
+
+def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *, start: str = "02-01",
+                    days: float = 59.0, warmup_days: float = 7.0, out: str | Path, weather_label: str = "",
+                    progress: bool = False) -> ControllerRuns:
+    """Run each controller on ``plant`` from ``start`` and write its results to ``out``.
+
+    Args:
+      controllers: ``{file name: controller}`` (e.g. `jbc.control.rule_based.RULE_BASED`).
+      plant: a `jbc.sims.interface.Plant`.
+      weather: a `jbc.sims.weather.Weather` or an EPW path.
+      start: first recorded day (local standard time).
+      days, warmup_days: recorded days, and closed-loop days before ``start``
+        (whole days on EnergyPlus).
+      out: output folder: ``<name>.h5``, ``<name>.png``, ``kpis.md``.
+      weather_label: how the weather is named in titles and files' attributes.
+      progress: progress bars.
+    """
+    n_blocks = days_to_blocks("days", days)
+    if n_blocks < 1:
+        raise ValueError(f"days: expected a positive number of days (at least one 15-minute block), got {days!r}")
+    warm = days_to_blocks("warmup_days", warmup_days)
+    w = as_weather(weather)
+    label = weather_label or (Path(weather).name if not hasattr(weather, "location") else "weather")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    kpis, results, extra = {}, {}, {}
+    for name, controller in controllers.items():
+        ckpt = out / f"{name}.checkpoint.h5" if plant.resumable else None
+        res = run_closed_loop(controller, plant, weather, start=start, n_blocks=n_blocks, warmup_blocks=warm,
+                              checkpoint=ckpt, progress=progress)
+        k = control_kpis(res.trajectory)
+        kpis[controller.name], results[controller.name] = k, res
+        extra[controller.name] = {"projected": res.n_projected}
+        res.trajectory.to_hdf5(out / f"{name}.h5", attrs={"controller": controller.name, "weather": label,
+                                                          "kpis": json.dumps(kpis_as_dict(k)), **plant.metadata()})
+        plot_closed_loop(res.trajectory, out / f"{name}.png", title=f"{controller.name} - {plant.name} - {label}")
+        if ckpt is not None:
+            ckpt.unlink(missing_ok=True)
+    first = calendar.to_datetime64(float(next(iter(results.values())).trajectory.start_s) - CONTROL_STEP_S,
+                                   w.location.utc_offset_h)
+    table = format_kpi_table(kpis, extra=extra, title=f"Closed loop on the {plant.name}: {label}, {days:g} days "
+                                                      f"from {first} (local standard time)")
+    (out / "kpis.md").write_text(table + "\n")
+    return ControllerRuns(kpis, results, table)

@@ -8,10 +8,11 @@ identification and the comparison the same open-loop chunks.
 
 Compilation dominates (each example compiles its own closed-loop or
 open-loop programs, 20-40 s on 2 CPU cores), so the default run keeps the
-two closed-loop examples and checks that every example imports and parses
+differentiable closed loop and checks that every example imports and parses
 its options; the full runs of the examples whose library paths other
-tests already run (identification: ``test_readme``; EnergyPlus:
-``test_cli``; calibration: ``test_calibration``) are marked ``slow``:
+tests already run (rule-based control: ``test_runner``, ``test_cli``;
+identification: ``test_readme``; EnergyPlus: ``test_cli``; calibration:
+``test_calibration``) are marked ``slow``:
 ``python -m pytest -m slow tests/test_examples.py``.
 """
 
@@ -64,6 +65,7 @@ def test_every_example_is_tested_and_listed():
         assert f"examples/{name}.py" in readme, f"examples/README.md does not list {name}.py"
 
 
+@pytest.mark.slow  # its library path (run_closed_loop on the JAX plant) is test_runner's and test_cli's
 def test_rule_based_control(tmp_path, capsys):
     out = load_example("rule_based_control").main(["--controller", "rb20", *CLOSED_LOOP_SIZE,
                                                    "--out", str(tmp_path)])

@@ -108,6 +108,7 @@ def test_scan_python_and_python_plant_paths_agree(setup):
     assert isinstance(setup[0], Plant) and isinstance(PythonPlant(), Plant)
 
 
+@pytest.mark.slow  # a compile of its own; rollout under jit and grad also runs in test_examples
 def test_rollout_is_the_scan_and_jits(setup):
     jax_plant, weather = setup
     ref = run(RULE_BASED["rb20"], setup, warmup_blocks=0)

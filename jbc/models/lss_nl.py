@@ -8,8 +8,8 @@ regression (RBF, gamma 0.1, alpha 1.0, standardised features). The linear
 model works on standardised ``u`` and ``y`` (the scalers are part of the
 model).
 
-The predictor protocol (`jbc.eval.forecast`): ``init_state(past [n, 21])``
-with the columns of `jbc.eval.forecast.MODEL_CHANNELS` (u, y, p_th), and
+The predictor protocol (`jbc.models.protocol.Predictor`): ``init_state(past [n, 21])``
+with the columns of `jbc.models.protocol.MODEL_CHANNELS` (u, y, p_th), and
 ``predict(state, u_future [H, 12]) -> (y [H, 8], z [H, 1])``: pure,
 jittable, differentiable in ``u_future``, vmappable over stacked models of
 one training size.

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
@@ -24,10 +25,12 @@ import numpy as np
 
 from jbc import calendar
 from jbc.pytree import Struct
-from jbc._hdf5 import atomic_write, check_format, open_checked
+from jbc._hdf5 import atomic_write, check_format, open_checked, read_array, write_array
 
 FORMAT = "jbc.trajectory"
-FORMAT_VERSION = 1
+#: 2: ``values`` has a checksum over the array, channels, units and time axis; version 1 groups
+#: (no checksum) still load.
+FORMAT_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -205,11 +208,16 @@ class Trajectory(Struct, calendar.UniformTimeAxis):
     # -- files ---------------------------------------------------------------
     def to_hdf5(self, target: str | Path | h5py.Group, name: str = "trajectory",
                 attrs: Mapping[str, object] | None = None) -> None:
-        """Write as group ``name`` of an HDF5 file (path, replaced) or open group.
+        """Write as group ``name`` of an HDF5 file (path, replaced atomically) or open group.
 
         The group holds dataset ``values [T, n]`` and attributes ``format``,
         ``format_version``, ``channels``, ``units``, ``start_s``, ``step_s``,
-        ``utc_offset_h``, ``start_local`` and any ``attrs`` given.
+        ``utc_offset_h``, ``start_local`` and any ``attrs`` given. ``values``
+        carries a checksum (`jbc._hdf5.write_array`) over the array, the
+        channel names, units and time axis, which `from_hdf5` verifies.
+
+        Raises:
+          OSError: the file cannot be written (the message names it).
         """
         if isinstance(target, h5py.Group):
             self._write_group(target, name, attrs)
@@ -217,11 +225,16 @@ class Trajectory(Struct, calendar.UniformTimeAxis):
         with atomic_write(target) as f:
             self._write_group(f, name, attrs)
 
+    def _axis_text(self) -> str:
+        """The attributes that give ``values`` its meaning, as the text its checksum covers."""
+        return _axis_text(self.channels, self.units, self.start_s, self.step_s, self.utc_offset_h)
+
     def _write_group(self, parent: h5py.Group, name: str, attrs) -> None:
         if name in parent:
             del parent[name]
         g = parent.create_group(name)
-        g.create_dataset("values", data=np.asarray(self.values), compression="gzip", compression_opts=4)
+        write_array(g, "values", np.asarray(self.values), bound=self._axis_text(), compression="gzip",
+                    compression_opts=4)
         g.attrs.update(format=FORMAT, format_version=FORMAT_VERSION, channels=list(self.channels),
                        units=list(self.units), start_s=self.start_s, step_s=self.step_s,
                        utc_offset_h=self.utc_offset_h,
@@ -231,25 +244,39 @@ class Trajectory(Struct, calendar.UniformTimeAxis):
 
     @classmethod
     def from_hdf5(cls, source: str | Path | h5py.Group, name: str = "trajectory") -> "Trajectory":
-        """Read what `to_hdf5` wrote; ``ValueError`` for a wrong or corrupt file."""
+        """Read what `to_hdf5` wrote, its checksum verified.
+
+        Raises:
+          ValueError: a missing, foreign, damaged or changed file (a checksum
+            that does not match), or values that make no valid `Trajectory`;
+            the message names the file and the array.
+        """
         if isinstance(source, h5py.Group):
-            return cls._read_group(source, name, source.file.filename)
+            return cls._read_group(source, name, f"Trajectory.from_hdf5: {source.file.filename}")
         with open_checked(source, "Trajectory.from_hdf5") as f:
-            return cls._read_group(f, name, source)
+            return cls._read_group(f, name, f"Trajectory.from_hdf5: {source}")
 
     @classmethod
-    def _read_group(cls, parent: h5py.Group, name: str, where) -> "Trajectory":
-        if name not in parent:
+    def _read_group(cls, parent: h5py.Group, name: str, where: str) -> "Trajectory":
+        if name not in parent or not isinstance(parent[name], h5py.Group):
             raise ValueError(f"{where}: no group {name!r} (has {', '.join(parent) or 'nothing'})")
         g = parent[name]
-        check_format(g, FORMAT, FORMAT_VERSION, f"{where}/{name}")
+        version = check_format(g, FORMAT, FORMAT_VERSION, f"{where}/{name}")
         try:
-            values = np.asarray(g["values"])
-            return cls(jnp.asarray(values), tuple(str(c) for c in g.attrs["channels"]),
-                       tuple(str(u) for u in g.attrs["units"]), float(g.attrs["start_s"]),
-                       float(g.attrs["step_s"]), float(g.attrs["utc_offset_h"]))
+            channels = tuple(str(c) for c in g.attrs["channels"])
+            units = tuple(str(u) for u in g.attrs["units"])
+            start_s, step_s, utc_offset_h = (float(g.attrs[k]) for k in ("start_s", "step_s", "utc_offset_h"))
         except KeyError as err:
-            raise ValueError(f"{where}/{name}: missing {err}; the file is incomplete or corrupt") from None
+            raise ValueError(f"{where}/{name}: missing attribute {err}; the file is incomplete or corrupt") from None
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{where}/{name}: a damaged attribute ({err}); the file is corrupt") from None
+        values = read_array(g, "values", where, verify=version >= 2,
+                            bound=_axis_text(channels, units, start_s, step_s, utc_offset_h))
+        try:
+            return cls(jnp.asarray(values), channels, units, start_s, step_s, utc_offset_h)
+        except ValueError as err:
+            raise ValueError(f"{where}: array '{g.name.lstrip('/')}/values' makes no valid trajectory: {err}") \
+                from None
 
     def to_csv(self, path: str | Path) -> None:
         """Write a CSV: local time, UTC POSIX seconds, then ``name [unit]`` columns."""
@@ -261,6 +288,12 @@ class Trajectory(Struct, calendar.UniformTimeAxis):
             for k in range(self.n_steps):
                 fh.write(f"{stamps[k]},{self.start_s + k * self.step_s:.0f},"
                          + ",".join(f"{x:.6g}" for x in v[k]) + "\n")
+
+
+def _axis_text(channels, units, start_s, step_s, utc_offset_h) -> str:
+    """Channel names, units and time axis as canonical text (floats by ``repr``: exact)."""
+    return json.dumps({"channels": list(channels), "units": list(units), "start_s": float(start_s),
+                       "step_s": float(step_s), "utc_offset_h": float(utc_offset_h)})
 
 
 def _same_time(a: float, b: float) -> bool:

@@ -33,6 +33,7 @@ import json
 from collections.abc import Mapping
 from typing import NamedTuple
 
+import h5py
 import jax
 import numpy as np
 
@@ -62,7 +63,9 @@ __all__ = [
 ]
 
 FORMAT = "jbc.dataset"
-FORMAT_VERSION = 1
+#: 2: the trajectory's values carry a checksum (`jbc.signals.Trajectory.to_hdf5`, its version 2);
+#: version 1 files (no checksums) still load.
+FORMAT_VERSION = 2
 #: The test set's weather seed is ``TEST_WEATHER_OFFSET + seed``.
 TEST_WEATHER_OFFSET = 1000
 #: First calendar year of the default synthetic weather.
@@ -266,8 +269,12 @@ def save_dataset(traj: Trajectory, path, **meta) -> None:
     Layout: root attributes ``format = "jbc.dataset"``, ``format_version``
     and ``meta`` (the keyword arguments as JSON: str, numbers, bools, None,
     lists and dicts of them); group ``trajectory`` as
-    `jbc.signals.Trajectory.to_hdf5` writes it (values, channel names,
-    units, time axis).
+    `jbc.signals.Trajectory.to_hdf5` writes it (values with their
+    checksum, channel names, units, time axis).
+
+    Raises:
+      ValueError: ``traj`` is not a valid `Trajectory`, or ``meta`` is not JSON.
+      OSError: the file cannot be written (the message names it).
     """
     if not isinstance(traj, Trajectory):
         raise ValueError(f"traj: expected a jbc.signals.Trajectory, got {type(traj).__name__}")
@@ -283,27 +290,42 @@ def save_dataset(traj: Trajectory, path, **meta) -> None:
 
 
 def load_dataset(path) -> Dataset:
-    """Read what `save_dataset` wrote: ``(trajectory, meta)``.
+    """Read what `save_dataset` wrote: ``(trajectory, meta)``, the trajectory's checksum verified.
 
     Raises:
       ValueError: no such file, not HDF5, not a jbc dataset (format), a newer
-        format version, or a corrupt or incomplete file.
+        format version, or a corrupt, changed or incomplete file (the
+        message names the file and, where one is at fault, the array).
     """
+    where = f"load_dataset: {path}"
     with open_checked(path, "load_dataset", FORMAT, FORMAT_VERSION, "jbc.experiments.datasets.save_dataset") as f:
+        version = int(f.attrs["format_version"])
         try:
             meta = json.loads(str(f.attrs["meta"]))
         except KeyError:
-            raise ValueError(f"load_dataset: {path}: no 'meta' attribute; the file is incomplete") from None
+            raise ValueError(f"{where}: no 'meta' attribute; the file is incomplete") from None
         except json.JSONDecodeError as err:
-            raise ValueError(f"load_dataset: {path}: the 'meta' attribute is not JSON ({err})") from None
+            raise ValueError(f"{where}: the 'meta' attribute is not JSON ({err})") from None
         if not isinstance(meta, dict):
-            raise ValueError(f"load_dataset: {path}: 'meta' holds {type(meta).__name__}, expected a JSON object")
+            raise ValueError(f"{where}: 'meta' holds {type(meta).__name__}, expected a JSON object")
+        group = f.get("trajectory")
+        # a version-2 data set holds a checksummed (version >= 2) trajectory: an older group is a changed file
+        found = group.attrs.get("format_version") if isinstance(group, h5py.Group) else None
+        if version >= 2 and found is not None and _as_int(found) < 2:
+            raise ValueError(f"{where}: group 'trajectory' has format_version {found}, expected >= 2 in a "
+                             f"version-{version} data set (the file was changed)")
         try:
             traj = Trajectory.from_hdf5(f, "trajectory")
         except (OSError, KeyError, TypeError) as err:
-            raise ValueError(f"load_dataset: {path}: the trajectory cannot be read; the file is corrupt "
-                             f"({err})") from None
+            raise ValueError(f"{where}: the trajectory cannot be read; the file is corrupt ({err})") from None
     return Dataset(traj, meta)
+
+
+def _as_int(value) -> int:
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        return -1
 
 
 # -- checks and helpers ---------------------------------------------------------------------------------------

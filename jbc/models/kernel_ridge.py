@@ -24,9 +24,10 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.linalg import cho_factor, cho_solve
 
-from jbc._validation import check_range, is_concrete
+from jbc._validation import check_array, check_range, is_concrete
 from jbc.models.scaling import Standardizer, fit_standardizer, identity_standardizer
 from jbc.pytree import Struct
 
@@ -60,6 +61,30 @@ class KernelRidge(Struct):
     def n_targets(self) -> int:
         """``k``, the target count."""
         return self.dual_coef.shape[-1]
+
+    def __check_init__(self) -> None:
+        """Shapes ``[N, d]``, ``[N, k]``, ``[]`` and a ``d``-feature scaler (the same leading axes on
+        every field for a stack), finite values, ``gamma > 0``."""
+        x_shape = tuple(np.shape(self.x_train))
+        if len(x_shape) < 2 or min(x_shape[-2:]) < 1:
+            raise ValueError(f"KernelRidge.x_train: expected shape [N, d] with N, d >= 1, got {list(x_shape)}")
+        *batch, n, d = x_shape
+        batch = tuple(batch)
+        c_shape = tuple(np.shape(self.dual_coef))
+        if len(c_shape) != len(x_shape) or c_shape[:-1] != batch + (n,) or c_shape[-1] < 1:
+            raise ValueError(f"KernelRidge.dual_coef: expected shape [N, k] with N = {n} training points "
+                             f"(the rows of x_train {list(x_shape)}), got {list(c_shape)}")
+        if tuple(np.shape(self.gamma)) != batch:
+            per = f" per model {list(batch)}" if batch else ""
+            raise ValueError(f"KernelRidge.gamma: expected a scalar{per}, got shape {list(np.shape(self.gamma))}")
+        if not isinstance(self.x_scaler, Standardizer):
+            raise ValueError(f"KernelRidge.x_scaler: expected a Standardizer, got {type(self.x_scaler).__name__}")
+        if tuple(np.shape(self.x_scaler.mean)) != batch + (d,):
+            raise ValueError(f"KernelRidge.x_scaler: expected {d} features (the columns of x_train), got mean "
+                             f"of shape {list(np.shape(self.x_scaler.mean))}")
+        check_array("KernelRidge", "x_train", self.x_train)
+        check_array("KernelRidge", "dual_coef", self.dual_coef)
+        check_range("KernelRidge", "gamma", self.gamma, 0.0, float("inf"), lo_open=True, hi_open=True)
 
 
 def _sq_distances(a: jax.Array, b: jax.Array) -> jax.Array:

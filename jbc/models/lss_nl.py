@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc import signals
-from jbc._hdf5 import atomic_write, open_checked
+from jbc._hdf5 import atomic_write, open_checked, read_array, write_array
 from jbc._lapack import after
 from jbc.models import kernel_ridge as kr
 from jbc.models.linear import LinearStateSpace, filter_state, simulate
@@ -34,7 +34,8 @@ from jbc.models.scaling import Standardizer, fit_standardizer
 from jbc.pytree import Struct
 
 MODEL_FORMAT = "jbc.lss_nl"
-MODEL_VERSION = 1
+#: 2: every array has its checksum (`jbc._hdf5.write_array`); version 1 files (no checksums) still load.
+MODEL_VERSION = 2
 N_U, N_Y = len(signals.MODEL_INPUTS), len(signals.OUTPUTS)
 
 
@@ -52,6 +53,39 @@ class LssNl(Struct):
     y_scaler: Standardizer
     ridge: kr.KernelRidge
 
+    def __check_init__(self) -> None:
+        """The parts fit together (12 inputs, 8 outputs, 20 ridge features, 1 target; the same leading
+        axes for a stack) and the linear model is stable (spectral radius of ``A`` below 1).
+
+        Each part checks its own fields when it is built; `fit_lss_nl` returns only stable models
+        (`jbc.models.n4sid` stabilises the estimate), and an unstable ``A`` would make every
+        forecast diverge.
+        """
+        parts = {"linear": LinearStateSpace, "u_scaler": Standardizer, "y_scaler": Standardizer,
+                 "ridge": kr.KernelRidge}
+        for name, cls in parts.items():
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"LssNl.{name}: expected a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+        lin = self.linear
+        batch = tuple(np.shape(lin.A)[:-2])
+        counts = {"linear.B (inputs)": (np.shape(lin.B)[-1], N_U), "linear.C (outputs)": (np.shape(lin.C)[-2], N_Y),
+                  "u_scaler": (self.u_scaler.n_features, N_U), "y_scaler": (self.y_scaler.n_features, N_Y),
+                  "ridge.x_train (features u, y)": (np.shape(self.ridge.x_train)[-1], N_U + N_Y),
+                  "ridge.dual_coef (targets)": (np.shape(self.ridge.dual_coef)[-1], len(signals.NONLINEAR))}
+        for name, (found, expected) in counts.items():
+            if found != expected:
+                raise ValueError(f"LssNl.{name}: expected {expected} channels, got {found}")
+        leads = {"u_scaler.mean": np.shape(self.u_scaler.mean)[:-1], "y_scaler.mean": np.shape(self.y_scaler.mean)[:-1],
+                 "ridge.gamma": np.shape(self.ridge.gamma)}
+        for name, lead in leads.items():
+            if tuple(lead) != batch:
+                raise ValueError(f"LssNl.{name}: expected the leading (stack) axes {list(batch)} of linear.A, "
+                                 f"got {list(lead)}")
+        rho = spectral_radius(lin.A)
+        if np.any(rho >= 1.0):
+            raise ValueError(f"LssNl.linear.A: spectral radius {float(np.max(rho)):.6g} >= 1: the linear model is "
+                             "unstable and its forecasts diverge (fit_lss_nl returns stable models only)")
+
     def init_state(self, past: jax.Array) -> jax.Array:
         """State ``[order]`` after the observed ``past [n, 21]`` (u, y, p_th columns)."""
         u = self.u_scaler.transform(past[:, :N_U])
@@ -63,6 +97,14 @@ class LssNl(Struct):
         y = self.y_scaler.inverse(simulate(self.linear, state, self.u_scaler.transform(u_future)))
         z = kr.predict(self.ridge, jnp.concatenate([u_future, y], axis=-1))
         return y, z
+
+
+def spectral_radius(A) -> np.ndarray:
+    """``max |eig(A)|`` of ``A [..., n, n]`` (NumPy, host-side; ``[...]``)."""
+    a = np.asarray(A, dtype=np.float64)
+    if a.shape[-1] == 0:
+        return np.zeros(a.shape[:-2])
+    return np.max(np.abs(np.linalg.eigvals(a)), axis=-1)
 
 
 def _fit_arrays(u, y, z, *, order, block_rows, gamma, alpha):
@@ -112,51 +154,91 @@ def stack(models: list[LssNl]) -> LssNl:
 # ---------------------------------------------------------------------------
 # Files
 # ---------------------------------------------------------------------------
+#: The arrays of a model file (group ``params``): the model's leaves by their pytree paths.
+_ARRAYS = tuple(f".linear.{k}" for k in "ABCDK") + tuple(f".{sc}.{k}" for sc in ("u_scaler", "y_scaler")
+                                                         for k in ("mean", "scale")) \
+    + (".ridge.x_train", ".ridge.dual_coef", ".ridge.gamma", ".ridge.x_scaler.mean", ".ridge.x_scaler.scale")
+
+
 def _leaves(model: LssNl) -> dict[str, np.ndarray]:
     flat, _ = jax.tree_util.tree_flatten_with_path(model)
     return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in flat}
 
 
 def save_lss_nl(model: LssNl, path, *, metadata: dict | None = None) -> None:
-    """Write ``model`` to HDF5 (atomically): its arrays, channel names, format version and ``metadata``."""
+    """Write ``model`` to HDF5 (atomically): its arrays (each with a checksum), channel names, format version
+    and ``metadata``.
+
+    Raises:
+      ValueError: ``model`` is not a valid `LssNl` (`LssNl.validate`), or ``metadata`` is not JSON.
+      OSError: the file cannot be written.
+    """
+    if not isinstance(model, LssNl):
+        raise ValueError(f"save_lss_nl: model: expected an LssNl, got {type(model).__name__}")
+    model.validate()  # a fitted model comes out of jit unchecked
+    try:
+        meta_text = json.dumps(metadata or {})
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"save_lss_nl: metadata: expected JSON-serialisable values ({err})") from None
+    leaves = _leaves(model)
+    if set(leaves) != set(_ARRAYS):
+        raise ValueError(f"save_lss_nl: model: unexpected leaves {sorted(leaves)}")  # the class changed: update _ARRAYS
     with atomic_write(path) as f:
         f.attrs.update(format=MODEL_FORMAT, format_version=MODEL_VERSION,
                        inputs=list(signals.MODEL_INPUTS), outputs=list(signals.OUTPUTS),
-                       nonlinear=list(signals.NONLINEAR), metadata=json.dumps(metadata or {}))
+                       nonlinear=list(signals.NONLINEAR), metadata=meta_text)
         g = f.create_group("params")
-        for k, v in _leaves(model).items():
-            g.create_dataset(k, data=v)
+        for k in _ARRAYS:
+            write_array(g, k, leaves[k])
 
 
 def load_lss_nl(path) -> tuple[LssNl, dict]:
-    """Read a model written by `save_lss_nl`; ``ValueError`` for a missing, foreign or damaged file."""
+    """Read a model written by `save_lss_nl`: ``(model, metadata)``.
+
+    Every array's checksum is verified (files of format version 1 have
+    none), and the model is checked as `LssNl` checks it when built:
+    shapes that fit together, finite values, positive scales and kernel
+    width, a stable linear model.
+
+    Raises:
+      ValueError: a missing, foreign, damaged or changed file, or arrays
+        that do not make a valid model; the message names the file and
+        the array.
+    """
     where = f"load_lss_nl: {path}"
     with open_checked(path, "load_lss_nl", MODEL_FORMAT, MODEL_VERSION, "jbc.models.lss_nl.save_lss_nl") as f:
+        version = int(f.attrs["format_version"])
         try:
             inputs, outputs = ([str(c) for c in f.attrs[k]] for k in ("inputs", "outputs"))
-            arrays = {k: np.asarray(f["params"][k]) for k in f["params"]}
             metadata = json.loads(f.attrs.get("metadata", "{}"))
-        except (KeyError, OSError, json.JSONDecodeError) as err:
+            params = f["params"]
+        except (KeyError, json.JSONDecodeError) as err:
             raise ValueError(f"{where}: damaged model file ({err})") from None
+        extra = sorted(set(params) - set(_ARRAYS))
+        if extra:
+            raise ValueError(f"{where}: damaged model file (unexpected arrays {extra} in 'params')")
+        arrays = {k: read_array(params, k, where, verify=version >= 2) for k in _ARRAYS}
     if inputs != list(signals.MODEL_INPUTS) or outputs != list(signals.OUTPUTS):
         raise ValueError(f"{where}: the model's channels {inputs} -> {outputs} differ from jbc's "
                          f"{list(signals.MODEL_INPUTS)} -> {list(signals.OUTPUTS)}")
-    template = _template(arrays)
-    flat, treedef = jax.tree_util.tree_flatten_with_path(template)
-    try:
-        leaves = [jnp.asarray(arrays[jax.tree_util.keystr(p)]) for p, _ in flat]
-    except KeyError as err:
-        raise ValueError(f"{where}: damaged model file (no array {err})") from None
-    model = jax.tree_util.tree_unflatten(treedef, leaves)
-    model.validate()  # built by tree_unflatten, which runs no checks
-    return model, metadata
+    return _model_from_arrays(arrays, where), metadata
 
 
-def _template(arrays: dict) -> LssNl:
-    """A model of the stored shapes (only the tree structure and keys matter)."""
-    z = np.zeros
-    n = arrays.get(".linear.A", z((8, 8))).shape[-1]
-    lin = LinearStateSpace(z((n, n)), z((n, N_U)), z((N_Y, n)), z((N_Y, N_U)), z((n, N_Y)))
-    sc = lambda d: Standardizer(z(d), z(d))  # noqa: E731
-    ridge = kr.KernelRidge(z((1, N_U + N_Y)), z((1, 1)), z(()), sc(N_U + N_Y))
-    return LssNl(lin, sc(N_U), sc(N_Y), ridge)
+def _model_from_arrays(arrays: dict[str, np.ndarray], where: str) -> LssNl:
+    """The `LssNl` of a file's arrays, each part built (and so checked) on its own; errors name the arrays."""
+    a = {k: jnp.asarray(v) for k, v in arrays.items()}
+
+    def build(prefix: str, make):
+        try:
+            return make()
+        except ValueError as err:
+            raise ValueError(f"{where}: the arrays 'params/{prefix}*' do not make a valid model: {err}") from None
+
+    sc = lambda p: Standardizer(a[f"{p}mean"], a[f"{p}scale"])  # noqa: E731
+    linear = build(".linear.", lambda: LinearStateSpace(*(a[f".linear.{k}"] for k in "ABCDK")))
+    u_scaler = build(".u_scaler.", lambda: sc(".u_scaler."))
+    y_scaler = build(".y_scaler.", lambda: sc(".y_scaler."))
+    x_scaler = build(".ridge.x_scaler.", lambda: sc(".ridge.x_scaler."))
+    ridge = build(".ridge.", lambda: kr.KernelRidge(a[".ridge.x_train"], a[".ridge.dual_coef"], a[".ridge.gamma"],
+                                                    x_scaler))
+    return build(".", lambda: LssNl(linear, u_scaler, y_scaler, ridge))

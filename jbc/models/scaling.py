@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from jbc._validation import is_concrete
+from jbc._validation import check_array, check_range, is_concrete
 from jbc.pytree import Struct
 
 __all__ = ["Standardizer", "fit_standardizer", "identity_standardizer"]
@@ -27,6 +28,22 @@ class Standardizer(Struct):
 
     mean: jax.Array
     scale: jax.Array
+
+    @property
+    def n_features(self) -> int:
+        """``d``, the feature count."""
+        return np.shape(self.mean)[-1]
+
+    def __check_init__(self) -> None:
+        """``mean`` and ``scale`` of one shape ``[d]`` (or ``[..., d]`` for a stack), finite, ``scale > 0``."""
+        shape = tuple(np.shape(self.mean))
+        if len(shape) < 1:
+            raise ValueError(f"Standardizer.mean: expected shape [d], got {list(shape)}")
+        if tuple(np.shape(self.scale)) != shape:
+            raise ValueError(f"Standardizer.scale: expected the shape of mean, {list(shape)}, got "
+                             f"{list(np.shape(self.scale))}")
+        check_array("Standardizer", "mean", self.mean)
+        check_range("Standardizer", "scale", self.scale, 0.0, float("inf"), lo_open=True, hi_open=True)
 
     def transform(self, x: jax.Array) -> jax.Array:
         """Standardise ``x [..., d]`` to ``(x - mean) / scale`` ``[..., d]``."""

@@ -173,7 +173,8 @@ def test_checkpoint_resume_is_identical(setup, tmp_path, monkeypatch):
 
 def test_python_controller_failures_and_projection(setup):
     ctrl = PythonRB(fail_at={1 + WARM, 3 + WARM}, bad_tanks_at={5 + WARM, 6 + WARM})
-    res = run(ctrl, setup)
+    with pytest.warns(RuntimeWarning, match="2 of .* blocks recorded Status.ERROR"):
+        res = run(ctrl, setup)
     tr = res.trajectory
     status = np.asarray(tr["status"])
     assert list(np.flatnonzero(status == Status.ERROR)) == [1, 3]

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc._validation import check_array, check_range
+from jbc.constraints import AdmissibleSet
 from jbc.control.protocol import Forecast, Observation, StepInfo
 from jbc.pytree import Struct
 from jbc.signals import CHANNELS
@@ -53,7 +54,9 @@ class RuleBased(Struct):
 
     As in the paper, nothing keeps ``sp_tank <= sp_hp - 5`` when the curve
     reaches its low end (40 degC supply with 40 degC tanks, above 20 degC
-    outdoors); the runner projects such actions and counts them.
+    outdoors): the controllers are applied unchanged, within the setpoint
+    ranges only (``admissible``, which `run_closed_loop` uses by default;
+    the EnergyPlus traces of the paper's set-up were run so too).
 
     Attributes:
       zone_setpoint_c: the four apartment thermostat setpoints (or one for all), degC, in [19, 25].
@@ -70,6 +73,8 @@ class RuleBased(Struct):
 
     horizon = 0
     jittable = True
+    #: The paper's rule-based actions are applied unchanged: ranges only, no tank rule.
+    admissible = AdmissibleSet(tank_hp_margin_k=None)
 
     @property
     def name(self) -> str:

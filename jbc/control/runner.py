@@ -15,8 +15,10 @@ Two paths, one result: when plant and controller are both jittable the
 loop runs inside ``lax.scan`` in chunks (`rollout` is the pure scan, to
 differentiate or ``vmap`` a closed loop); otherwise a Python loop calls
 the controller, with one jitted plant block per step for a jittable
-plant. A controller that raises never stops the run: its step is recorded
-as `Status.ERROR` and the safe action applied. Every ``checkpoint_every``
+plant. A controller that raises, or returns anything but 9 finite
+setpoints, never stops the run and never reaches the plant: its step is
+recorded as `Status.ERROR`, the safe action is applied, and the run ends
+with a warning that counts such blocks. Every ``checkpoint_every``
 blocks the state is written to an HDF5 checkpoint (atomically); a run
 started again with the same arguments resumes from it and ends with
 identical results (plants whose state lives outside Python, as
@@ -29,6 +31,7 @@ import dataclasses
 import functools
 import hashlib
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,20 +39,19 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
-
 from jbc import calendar
-from jbc._hdf5 import atomic_write, open_checked
+from jbc._progress import Progress
+from jbc._hdf5 import atomic_write, open_checked, read_array, write_array
 from jbc._validation import check_int
 from jbc.constraints import SAFE_ACTION, AdmissibleSet
 from jbc.control.protocol import INFO_CHANNELS, Controller, Forecast, Observation, Status, StepInfo
-from jbc.signals import Trajectory
+from jbc.signals import CONTROLS, Trajectory
 from jbc.sims.interface import CONTROL_STEP_S, FORECAST_CHANNELS, Episode, Plant
 from jbc.sims.plant import PLANT_CHANNELS, PLANT_UNITS
 from jbc.sims.plant.jax_plant import as_weather
 
 CHECKPOINT_FORMAT = "jbc.closed_loop_checkpoint"
-CHECKPOINT_VERSION = 2
+CHECKPOINT_VERSION = 3  # 3: checksummed arrays (jbc._hdf5.write_array); 1-2 load unchecked
 RUN_CHANNELS = INFO_CHANNELS + ("projected",)
 RUN_UNITS = {"status": "-", "solve_time_s": "s", "iterations": "-", "objective": "-", "projected": "-"}
 
@@ -67,6 +69,7 @@ class ClosedLoopResult:
       plant_state, controller_state: at the end (``plant_state`` is ``None``
         for a plant that keeps its state elsewhere).
       wall_s: wall time of the (last) call, seconds.
+      admissible: the `AdmissibleSet` the actions were projected onto.
     """
 
     trajectory: Trajectory
@@ -75,6 +78,7 @@ class ClosedLoopResult:
     plant_state: Any
     controller_state: Any
     wall_s: float
+    admissible: AdmissibleSet = AdmissibleSet()
 
 
 def block_step(controller: Controller, plant: Plant, admissible: AdmissibleSet, inputs, forecast, carry, b):
@@ -92,11 +96,30 @@ def block_step(controller: Controller, plant: Plant, admissible: AdmissibleSet, 
     fc = Forecast(jax.lax.dynamic_slice_in_dim(forecast, b, controller.horizon, axis=0), FORECAST_CHANNELS)
     obs = Observation(obs_values, plant.channels, t_obs)
     u, cstate, info = controller.act(cstate, obs, fc)
-    u_applied, moved = admissible.project(jnp.asarray(u, obs_values.dtype))
+    u, info = checked_action(u, info, obs_values.dtype, who=type(controller).__name__)  # its name may need values
+    u_applied, moved = admissible.project(u)
     pstate, values = plant.advance(inputs, pstate, u_applied, b)
     row = jnp.stack([jnp.asarray(getattr(info, k), values.dtype) for k in INFO_CHANNELS]
                     + [moved.astype(values.dtype)])
     return (pstate, cstate, values, t_obs + CONTROL_STEP_S), (values, row)
+
+
+def checked_action(u, info: StepInfo, dtype, *, who: str = "controller") -> tuple[jax.Array, StepInfo]:
+    """A controller's action as the plant may see it: ``u`` when it is 9 finite setpoints, else `SAFE_ACTION`.
+
+    An unusable action sets ``info.status`` to `Status.ERROR`. Pure JAX
+    (the shape is static: a wrong one is known at trace time and warned
+    about there; a non-finite value is caught per block).
+    """
+    u = jnp.asarray(u, dtype)
+    safe = jnp.asarray(SAFE_ACTION, dtype)
+    error = jnp.asarray(Status.ERROR, jnp.int32)
+    if u.shape != (len(CONTROLS),):
+        warnings.warn(f"{who}: act returned an action of shape {list(u.shape)}, expected [{len(CONTROLS)}] "
+                      f"({', '.join(CONTROLS)}); the safe action is applied instead", RuntimeWarning, stacklevel=2)
+        return safe, dataclasses.replace(info, status=error)
+    finite = jnp.all(jnp.isfinite(u))
+    return jnp.where(finite, u, safe), dataclasses.replace(info, status=jnp.where(finite, info.status, error))
 
 
 def initial_carry(controller: Controller, episode: Episode):
@@ -155,32 +178,61 @@ def _fingerprint(*trees, extra: str) -> str:
 
 def _save_checkpoint(path: Path, fingerprint: str, next_block: int, carry, rows_values, rows_info,
                      complete: bool) -> None:
+    # every array with its checksum; "values" also covers next_block and complete (`jbc._hdf5.write_array`)
     with atomic_write(path) as f:
         f.attrs.update(format=CHECKPOINT_FORMAT, format_version=CHECKPOINT_VERSION, fingerprint=fingerprint,
                        next_block=next_block, complete=complete)
-        f.create_dataset("values", data=np.asarray(rows_values))
-        f.create_dataset("info", data=np.asarray(rows_info))
+        write_array(f, "values", np.asarray(rows_values),
+                    bound=f"next_block={int(next_block)}|complete={bool(complete)}")
+        write_array(f, "info", np.asarray(rows_info))
         g = f.create_group("carry")
         for i, leaf in enumerate(jax.tree_util.tree_leaves(carry)):
-            g.create_dataset(str(i), data=np.asarray(leaf))
+            write_array(g, str(i), np.asarray(leaf))
 
 
 def _load_checkpoint(path: Path, fingerprint: str, carry_template):
+    """``(next_block, carry, values, info, complete)`` of a checkpoint of this run.
+
+    Checked: the run's fingerprint, every array's checksum (versions 1-2
+    have none), the rows against ``next_block``, and each carry leaf's
+    shape against ``carry_template`` and its values finite.
+    """
+    where = f"checkpoint {path}"
     with open_checked(path, "checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION,
                       "jbc.control.runner.run_closed_loop") as f:
         if f.attrs.get("fingerprint") != fingerprint:
             raise ValueError(f"checkpoint {path}: written by a different run (controller, plant, drivers or "
                              "period differ); delete it or choose another path")
+        verify = int(f.attrs["format_version"]) >= 3
+        try:
+            next_block, complete = int(f.attrs["next_block"]), bool(f.attrs["complete"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"{where}: a missing or damaged attribute ({err}); delete it to start again") from None
+        values = read_array(f, "values", where, verify=verify, bound=f"next_block={next_block}|complete={complete}")
+        info = read_array(f, "info", where, verify=verify)
+        if values.ndim != 2 or len(values) != next_block or info.shape != (next_block, len(RUN_CHANNELS)):
+            raise ValueError(f"{where}: arrays 'values' {list(values.shape)} and 'info' {list(info.shape)} do not "
+                             f"hold the {next_block} blocks run so far ([{next_block}, n] and "
+                             f"[{next_block}, {len(RUN_CHANNELS)}]); the file is damaged")
         leaves, treedef = jax.tree_util.tree_flatten(carry_template)
-        loaded = [jnp.asarray(np.asarray(f["carry"][str(i)]), dtype=jnp.asarray(t).dtype)
-                  for i, t in enumerate(leaves)]
-        return (int(f.attrs["next_block"]), jax.tree_util.tree_unflatten(treedef, loaded),
-                np.asarray(f["values"]), np.asarray(f["info"]), bool(f.attrs["complete"]))
-
+        group = f["carry"]
+        if len(group) != len(leaves):
+            raise ValueError(f"{where}: group 'carry' holds {len(group)} arrays, expected {len(leaves)} "
+                             "(the run's state); the file is damaged")
+        loaded = []
+        for i, t in enumerate(leaves):
+            a, t = read_array(group, str(i), where, verify=verify), jnp.asarray(t)
+            if a.shape != t.shape:
+                raise ValueError(f"{where}: array 'carry/{i}' has shape {list(a.shape)}, expected {list(t.shape)} "
+                                 "(the run's state); the file is damaged")
+            if np.issubdtype(a.dtype, np.inexact) and not np.isfinite(a).all():
+                raise ValueError(f"{where}: array 'carry/{i}' holds NaN or inf (the run's state); the file is damaged")
+            loaded.append(jnp.asarray(a, dtype=t.dtype))
+    return next_block, jax.tree_util.tree_unflatten(treedef, loaded), values, info, complete
 
 
 def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_blocks: int, warmup_blocks: int = 0,
-                    admissible: AdmissibleSet = AdmissibleSet(), u_warmup=None,
+                    admissible: AdmissibleSet | None = None, u_warmup=None,
                     checkpoint: str | Path | None = None, checkpoint_every: int = 96,
                     progress: bool = False, use_scan: bool | None = None) -> ClosedLoopResult:
     """Run ``controller`` on ``plant`` over ``n_blocks`` recorded 15-minute blocks from ``start``.
@@ -195,7 +247,10 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
         the weather's first year) or UTC POSIX seconds.
       n_blocks: recorded blocks (>= 1).
       warmup_blocks: unrecorded closed-loop blocks before ``start``.
-      admissible: where actions are projected (counted per block).
+      admissible: where actions are projected (counted per block); default:
+        the controller's own ``admissible`` attribute where it has one (the
+        paper's rule-based controllers apply their actions within the
+        ranges only), else `AdmissibleSet()` (ranges and the tank rule).
       u_warmup: the controls of the plant's own warm-up (`Plant.reset`).
       checkpoint: HDF5 path; resumed from when it exists for the same run.
       checkpoint_every: blocks between checkpoints (and the scan chunk).
@@ -214,6 +269,11 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
     n_blocks = check_int("n_blocks", n_blocks, 1, where="run_closed_loop")
     warmup_blocks = check_int("warmup_blocks", warmup_blocks, 0, where="run_closed_loop")
     checkpoint_every = check_int("checkpoint_every", checkpoint_every, 1, where="run_closed_loop")
+    if admissible is None:
+        admissible = getattr(controller, "admissible", None) or AdmissibleSet()
+    if not isinstance(admissible, AdmissibleSet):
+        raise ValueError(f"run_closed_loop: admissible: expected a jbc.constraints.AdmissibleSet, got "
+                         f"{type(admissible).__name__}")
     jittable = bool(getattr(controller, "jittable", False)) and bool(plant.jittable)
     use_scan = jittable if use_scan is None else bool(use_scan)
     if use_scan and not jittable:
@@ -228,6 +288,9 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
     t_run = t_start - warmup_blocks * CONTROL_STEP_S
     horizon = int(controller.horizon)
     tic = time.perf_counter()
+    bar = Progress(total, f"{getattr(controller, 'name', 'run')} on the {plant.name}", disable=not progress,
+                   waiting=f"starting the {plant.name}", warmup=warmup_blocks,
+                   warmup_label="closed-loop warm-up, unrecorded")
     episode = plant.reset(weather, t_run, total, horizon=horizon, u_warmup=u_warmup)
     carry = initial_carry(controller, episode)
     b, values_rows, info_rows = 0, [], []
@@ -239,8 +302,8 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
         if ckpt.exists():
             b, carry, v, i, _ = _load_checkpoint(ckpt, fingerprint, carry)
             values_rows, info_rows = list(v), list(i)
-    bar = tqdm(total=total, initial=b, disable=not progress, unit="block",
-               desc=f"{getattr(controller, 'name', 'run')} on the {plant.name}")
+            bar.bar.update(b)  # resumed: done before, not timed
+    bar.note("compiling" if plant.jittable else "running")
     advance = _advance_jit if plant.jittable else (lambda p, *args: p.advance(*args))
     while b < total:
         n = min(checkpoint_every, total - b)
@@ -265,8 +328,13 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
     bar.close()
     wall = time.perf_counter() - tic
     rec = slice(warmup_blocks, total)
-    return _result(np.asarray(values_rows)[rec], np.asarray(info_rows)[rec], t_start + CONTROL_STEP_S,
-                   episode.utc_offset_h, plant.recorded_channels, carry[0], carry[1], wall)
+    result = _result(np.asarray(values_rows)[rec], np.asarray(info_rows)[rec], t_start + CONTROL_STEP_S,
+                     episode.utc_offset_h, plant.recorded_channels, carry[0], carry[1], wall, admissible)
+    n_error = Status.describe(np.asarray(info_rows)[:, INFO_CHANNELS.index("status")])["ERROR"]
+    if n_error:
+        warnings.warn(f"run_closed_loop: {getattr(controller, 'name', type(controller).__name__)}: {n_error} of "
+                      f"{total} blocks recorded Status.ERROR ({Status.ERROR.message})", RuntimeWarning, stacklevel=2)
+    return result
 
 
 def _start_seconds(start, w) -> float:
@@ -290,7 +358,9 @@ def _python_act(controller, admissible, cstate, obs, forecast):
     tic = time.perf_counter()
     try:
         u, cstate_new, info = controller.act(cstate, obs, forecast)
-        u = jnp.asarray(u, dtype)
+        with warnings.catch_warnings():  # counted once at the end of the run
+            warnings.simplefilter("ignore", RuntimeWarning)
+            u, info = checked_action(u, info, dtype)
     except Exception:  # noqa: BLE001 - recorded as Status.ERROR; the loop must go on
         u, cstate_new = jnp.asarray(SAFE_ACTION, dtype), cstate
         info = StepInfo(status=jnp.asarray(Status.ERROR, jnp.int32))
@@ -312,7 +382,7 @@ def _python_block(controller, plant, admissible, episode: Episode, carry, b, adv
 
 
 def _result(values, info, start_s, utc_offset_h, channels, plant_state, controller_state,
-            wall_s) -> ClosedLoopResult:
+            wall_s, admissible) -> ClosedLoopResult:
     """The `ClosedLoopResult` of recorded rows.
 
     ``values`` has the columns `PLANT_CHANNELS`, of which ``channels`` are kept; ``info`` has `RUN_CHANNELS`.
@@ -324,4 +394,4 @@ def _result(values, info, start_s, utc_offset_h, channels, plant_state, controll
                       tuple(units[n] for n in names), start_s, CONTROL_STEP_S, utc_offset_h)
     status = info[:, INFO_CHANNELS.index("status")]
     return ClosedLoopResult(traj, int(info[:, -1].sum()), int((status != Status.OK).sum()), plant_state,
-                            controller_state, wall_s)
+                            controller_state, wall_s, admissible)

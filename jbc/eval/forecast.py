@@ -8,7 +8,8 @@ of one model run in one vmapped, jitted call. For ``N`` predictions,
     MAE = mean |yhat - y|,   sMRAE = 2/N sum |yhat - y| / (|yhat| + |y|)
 
 with temperatures pooled over the 8 zones (degC) and power ``p_th`` in kW
-(points where both are 0 count as 0 in sMRAE).
+(points where both are 0 count as 0 in sMRAE). A NaN in a prediction
+makes both of its errors NaN: a broken model is never scored as perfect.
 """
 
 from __future__ import annotations
@@ -40,10 +41,14 @@ class ForecastErrors:
 
 
 def smrae(pred, obs) -> jax.Array:
-    """Symmetric mean relative absolute error of two arrays of one shape."""
+    """Symmetric mean relative absolute error of two arrays of one shape.
+
+    Points where both are 0 count as 0; any NaN (or inf) makes the result NaN.
+    """
     num = jnp.abs(pred - obs)
     den = jnp.abs(pred) + jnp.abs(obs)
-    return 2.0 * jnp.mean(jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), 0.0))
+    both_zero = den == 0  # False for NaN: a NaN point stays NaN
+    return 2.0 * jnp.mean(jnp.where(both_zero, 0.0, num / jnp.where(both_zero, 1.0, den)))
 
 
 def window_starts(n_steps: int, m: int, n_past: int) -> np.ndarray:

@@ -44,6 +44,8 @@ import numpy as np
 import optax
 from tqdm.auto import tqdm
 
+from jbc._progress import Progress
+
 from jbc import signals
 from jbc._validation import check_int
 from jbc.pytree import Struct, static_field
@@ -639,7 +641,7 @@ def calibrate(params: PlantParams, references, weather, *, names: Sequence[str] 
     opt = optax.adam(learning_rate)
     opt_state = opt.init(theta)
     history, term_history = [], {t: [] for t in scales.terms()}
-    bar = tqdm(total=steps, disable=not progress, unit="step", desc="calibrate")
+    bar = Progress(steps, "calibrate", unit="step", disable=not progress)
     for i in range(steps + 1):
         (loss, terms), grad = loss_and_grad(theta, relaxed, inputs, stacked, scales)
         history.append(float(loss))
@@ -650,7 +652,7 @@ def calibrate(params: PlantParams, references, weather, *, names: Sequence[str] 
         updates, opt_state = opt.update(grad, opt_state, theta)
         theta = optax.apply_updates(theta, updates)
         bar.update(1)
-        bar.set_postfix(loss=f"{history[-1]:.4g}")
+        bar.note(f"loss={history[-1]:.4g}")
     bar.close()
     return CalibrationResult(theta=theta, params=apply_multipliers(params, theta), loss_history=np.asarray(history),
                              term_history={t: np.asarray(v) for t, v in term_history.items()}, names=names,

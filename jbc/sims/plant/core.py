@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc import constraints, signals
+from jbc._validation import is_concrete
 from jbc.sims.plant import envelope, fancoils, heatpump, switching, tanks
 from jbc.sims.plant.drivers import CONTROL_STEP_S, PLANT_STEP_S, SUBSTEPS, Drivers, to_blocks
 from jbc.sims.plant.outputs import PLANT_CHANNELS, PLANT_UNITS, StepOut, block_values
@@ -151,8 +152,9 @@ def step(params: PlantParams, state: PlantState, u_c, d: Drivers) -> tuple[Plant
 
     Returns:
       ``(state, StepOut)``. Pure and jittable; it factorises the envelope
-      each call (`advance` and `simulate` do it once).
+      each call (`advance` and `simulate` do it once). Checks: as `advance`.
     """
+    _check_inputs(u_c, d, blocks=False, time_axis=False, what="step")
     return _step(params, prepare(params), state, u_c, d)
 
 
@@ -161,21 +163,38 @@ def _block(params, op, state, u_c, d_block: Drivers):
         return _step(params, op, s, u_c, d)
 
     state, outs = jax.lax.scan(body, state, d_block)  # unrolling: 2x the compile time for 20 % less run time
-    return state, block_values(u_c, d_block, outs)
+    values = block_values(u_c, d_block, outs)
+    # Under jit nothing can raise on a value: a non-finite setpoint makes the block (and so the
+    # rest of the run) NaN instead of silently meaning "no heating".
+    ok = jnp.all(jnp.isfinite(u_c))
+
+    def poison(x):
+        return jnp.where(ok, x, jnp.nan) if jnp.issubdtype(jnp.result_type(x), jnp.inexact) else x
+
+    return jax.tree_util.tree_map(poison, state), poison(values)
 
 
-def _is_concrete(*trees) -> bool:
-    return not any(isinstance(x, jax.core.Tracer) for t in trees for x in jax.tree_util.tree_leaves(t))
+def _check_inputs(u_c, d: Drivers, *, blocks: bool, what: str, steps: int | None = None,
+                  time_axis: bool = True) -> None:
+    """The checks of the plant's entry points.
 
-
-def _check_controls(u_c, *, blocks: bool, what: str) -> None:
-    """Shape ``[9]`` (``[K, 9]`` for ``blocks``) and setpoints within their ranges (`jbc.constraints`)."""
-    u = np.asarray(u_c)
+    Shapes are static, so they are checked always, under ``jit`` too:
+    ``u_c`` is ``[9]`` (``[K, 9]`` for ``blocks``) and the drivers'
+    leaves are consistent (`Drivers.check_shapes`: ``steps`` rows when
+    given, one step without the time axis unless ``time_axis``). Values (setpoints within their ranges, finite drivers) are
+    checked where they are concrete (`Drivers` check theirs at
+    construction).
+    """
     n = len(signals.CONTROLS)
-    if u.shape != ((u.shape[0], n) if blocks and u.ndim == 2 else (n,)):
+    shape = tuple(jnp.shape(u_c))
+    if shape != ((shape[0], n) if blocks and len(shape) == 2 else (n,)):
         lead = "[K, 9]" if blocks else "[9]"
-        raise ValueError(f"{what}: u_c: expected shape {lead} in the order {signals.CONTROLS}, got {u.shape}")
-    constraints.check_controls(u, name=f"{what}: u_c", tank_rule=False)  # plants take any setpoints in range
+        raise ValueError(f"{what}: u_c: expected shape {lead} in the order {signals.CONTROLS}, got {list(shape)}")
+    if not isinstance(d, Drivers):
+        raise ValueError(f"{what}: drivers: expected jbc.sims.plant.Drivers, got {type(d).__name__}")
+    d.check_shapes(what=f"{what}: drivers", steps=steps, time_axis=time_axis)
+    if is_concrete(u_c):  # plants take any setpoints within the ranges (no tank rule)
+        constraints.check_controls(np.asarray(u_c), name=f"{what}: u_c", tank_rule=False)
 
 
 def advance(params: PlantParams, state: PlantState, u_c, d_block: Drivers) -> tuple[PlantState, jax.Array]:
@@ -188,11 +207,12 @@ def advance(params: PlantParams, state: PlantState, u_c, d_block: Drivers) -> tu
       ``(state, values)`` with ``values [n]`` in `PLANT_CHANNELS` order:
       controls, ``ghi`` (block mean), ``t_out``/``rh`` (block end),
       ``t_zone_*`` (end), ``p_*`` (block means, kW), diagnostics.
+
+    Checks (`ValueError`): shapes of ``u_c`` and ``d_block`` always (under
+    ``jit`` at trace time); setpoint ranges when ``u_c`` is concrete.
+    Under ``jit`` a non-finite setpoint gives NaN values and state.
     """
-    if _is_concrete(u_c, d_block):
-        _check_controls(u_c, blocks=False, what="advance")
-        if d_block.t_out.shape[0] != SUBSTEPS:
-            raise ValueError(f"advance: d_block: expected {SUBSTEPS} steps, got {d_block.t_out.shape[0]}")
+    _check_inputs(u_c, d_block, blocks=False, steps=SUBSTEPS, what="advance")
     return _block(params, prepare(params), state, jnp.asarray(u_c), d_block)
 
 
@@ -212,10 +232,9 @@ def simulate(params: PlantParams, state0: PlantState, u_c, drivers: Drivers
       starting at ``drivers.start_s + 4 * 180`` (the end of the first block).
       Jittable and vmappable over parameters, states and scenarios. Long
       runs: call it on consecutive chunks (``drivers.isel(5 k0, 5 k1)``)
-      from a host loop, e.g. for a progress bar.
+      from a host loop, e.g. for a progress bar. Checks: as `advance`.
     """
-    if _is_concrete(u_c):
-        _check_controls(u_c, blocks=True, what="simulate")
+    _check_inputs(u_c, drivers, blocks=True, what="simulate")
     u_c = jnp.asarray(u_c)
     k = u_c.shape[0]
     if drivers.t_out.shape[0] < SUBSTEPS * k:
@@ -249,7 +268,7 @@ def simulate_chunked(params: PlantParams, state0: PlantState, u_c, drivers: Driv
     progress bar. Host-side: not jittable itself.
     """
     u = np.asarray(u_c)
-    _check_controls(u, blocks=True, what="simulate_chunked")
+    _check_inputs(u, drivers, blocks=True, what="simulate_chunked")
     if isinstance(chunk_blocks, bool) or not isinstance(chunk_blocks, (int, np.integer)) or chunk_blocks < 1:
         raise ValueError(f"simulate_chunked: chunk_blocks: expected a positive int, got {chunk_blocks!r}")
     k = u.shape[0]

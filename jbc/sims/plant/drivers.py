@@ -77,6 +77,37 @@ class Drivers(Struct):
     def n_steps(self) -> int:
         return int(np.shape(self.t_out)[0])
 
+    def check_shapes(self, *, what: str = "Drivers", steps: int | None = None, time_axis: bool = True) -> None:
+        """Raise ``ValueError`` unless every leaf is ``[N, *trailing]`` with one ``N`` (``steps`` if given).
+
+        Shapes are static: this works on traced drivers, so the plant's entry
+        points call it under ``jit`` too. ``time_axis=False``: one step
+        (`at`), leaves without the ``N`` axis.
+        """
+        n = None
+        for name, trailing in _TRAILING.items():
+            shape = tuple(jnp.shape(getattr(self, name)))
+            lead = shape[:len(shape) - len(trailing)] if len(shape) >= len(trailing) else None
+            ok = lead is not None and shape[len(lead):] == trailing and len(lead) == (1 if time_axis else 0)
+            if ok and time_axis:
+                n = lead[0] if n is None else n
+                ok = lead[0] == n and (steps is None or n == steps)
+            if not ok:
+                want = ("[" + ", ".join([str(steps) if steps is not None else "N"] * time_axis
+                                        + [str(t) for t in trailing]) + "]")
+                got = f"{list(shape)}" + (f" (other leaves have {n} steps)" if n is not None else "")
+                raise ValueError(f"{what}.{name}: expected shape {want}, got {got}")
+
+    def __check_init__(self) -> None:
+        self.check_shapes()
+        for name, (lo, hi) in _RANGES.items():
+            a = np.asarray(getattr(self, name), dtype=np.float64)
+            bad = ~np.isfinite(a) | (a < lo) | (a > hi)
+            if bad.any():
+                i = np.unravel_index(int(np.argmax(bad)), a.shape)
+                raise ValueError(f"Drivers.{name}: expected finite values in [{lo:g}, {hi:g}], got {a[i]} at "
+                                 f"step {i[0] if i else 0} of {a.shape[0] if a.ndim else 1}")
+
     def times_s(self) -> np.ndarray:
         """UTC POSIX interval ends ``[N]`` (float64)."""
         return self.start_s + self.step_s * np.arange(self.n_steps, dtype=np.float64)
@@ -95,6 +126,17 @@ class Drivers(Struct):
     def at(self, i) -> "Drivers":
         """One step (leaves without the time axis), as `jbc.sims.plant.step` takes it."""
         return jax.tree_util.tree_map(lambda x: x[i], self)
+
+
+#: Trailing shape of each leaf after the time axis.
+_TRAILING = dict(t_out=(), rh=(), ghi=(), q_solar_w=(8,), q_int_w=(8,), q_int_rad_w=(8,), p_other_kw=(),
+                 p_pv_kw=(), dhw_m3_s=(4,), t_mains_c=(), inf_extra=())
+#: What `Drivers` accept: the weather channels' ranges, non-negative gains and powers.
+_RANGES = dict(t_out=(signals.CHANNELS["t_out"].low, signals.CHANNELS["t_out"].high),
+               rh=(signals.CHANNELS["rh"].low, signals.CHANNELS["rh"].high),
+               ghi=(signals.CHANNELS["ghi"].low, signals.CHANNELS["ghi"].high),
+               q_solar_w=(0.0, np.inf), q_int_w=(0.0, np.inf), q_int_rad_w=(0.0, np.inf), p_other_kw=(0.0, np.inf),
+               p_pv_kw=(0.0, np.inf), dhw_m3_s=(0.0, np.inf), t_mains_c=(0.0, 100.0), inf_extra=(0.0, np.inf))
 
 
 def _checked_weather(weather):

@@ -17,9 +17,8 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
-
 from jbc import calendar, constraints, signals
+from jbc._progress import Progress
 from jbc.pytree import Struct
 from jbc.sims.interface import FORECAST_CHANNELS, Episode
 from jbc.sims.plant.core import advance, initial_state, simulate_chunked
@@ -148,7 +147,8 @@ class JaxPlant(Struct):
         w.check_covers(t0, need_end, what="weather")
         piece = chunk_blocks * math.ceil(BLOCKS_PER_DAY * piece_days / chunk_blocks)
         n_warm = BLOCKS_PER_DAY * warmup_days
-        bar = tqdm(total=n_warm + k, unit="block", desc="plant", disable=not progress)
+        bar = Progress(n_warm + k, "JAX plant", disable=not progress, warmup=n_warm,
+                       warmup_label=f"warm-up ({warmup_days} x the first day, unrecorded)")
         done = [0]
 
         def callback(offset):

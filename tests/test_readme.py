@@ -1,23 +1,47 @@
-"""The README's examples run as written, in order."""
+"""Each Python block of the README runs on its own, as a new user would paste it.
+
+Every block gets a fresh namespace and starts with JAX's default
+configuration (float64 off), so a block that needs float64 must turn it on
+itself; ``../shared`` paths point at the reference data.
+"""
 
 from __future__ import annotations
 
 import re
 
+import jax
 import pytest
 
 from jbc.sims.energyplus import energyplus_available
 from tests.conftest import ENERGYM, REPO, SHARED
 
+BLOCKS = re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(), re.S)
 
-def test_readme_example(monkeypatch, tmp_path):
-    if not (ENERGYM / "ESP_Barcelona.081810_IWEC.epw").exists():
-        pytest.skip("the README example reads ../shared/energym; absent here")
-    text = (REPO / "README.md").read_text()
-    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
-    if not energyplus_available():  # the EnergyPlus example needs the optional extra
-        blocks = [b for b in blocks if "EnergyPlusPlant" not in b]
-    code = "\n".join(blocks)
+
+def _name(block: str) -> str:
+    first = next((line for line in block.splitlines() if line.startswith(("from jbc", "import jbc"))), block[:30])
+    return first.split(" import")[0].removeprefix("from ").strip()
+
+
+@pytest.fixture
+def default_precision():
+    """JAX as a fresh interpreter has it (float64 off) during the test; the suite's float64 after it."""
+    before = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", False)
+    yield
+    jax.config.update("jax_enable_x64", before)
+
+
+def test_readme_has_blocks():
+    assert len(BLOCKS) >= 4
+
+
+@pytest.mark.parametrize("block", BLOCKS, ids=[f"{i}-{_name(b)}" for i, b in enumerate(BLOCKS)])
+def test_readme_block_runs_alone(block, default_precision, monkeypatch, tmp_path):
+    if "../shared" in block and not (ENERGYM / "ESP_Barcelona.081810_IWEC.epw").exists():
+        pytest.skip("this README block reads ../shared/energym; absent here")
+    if "EnergyPlusPlant" in block and not energyplus_available():
+        pytest.skip("this README block needs the optional EnergyPlus extra")
     monkeypatch.chdir(tmp_path)  # files the examples write land here
-    code = code.replace("../shared", str(SHARED))
-    exec(compile(code, "README.md", "exec"), {})
+    code = block.replace("../shared", str(SHARED))
+    exec(compile(code, "README.md", "exec"), {"__name__": "__readme__"})

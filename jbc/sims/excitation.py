@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jbc import constraints, signals
+from jbc import _random, constraints, signals
 from jbc._validation import check_int, is_concrete
 from jbc.pytree import Struct
 
@@ -56,7 +56,7 @@ __all__ = [
     "waveform",
 ]
 
-_TANKS = jnp.asarray(constraints.TANK_INDICES)
+_TANKS = constraints.TANK_INDICES  # NumPy: a jnp constant made at import would keep that moment's int width
 _HP = constraints.HP_INDEX
 _N = len(signals.CONTROLS)
 
@@ -100,9 +100,9 @@ def piecewise_constant(key: jax.Array, n_blocks: int, *, hold_blocks: tuple[int,
 def _piecewise_constant(key, lo, hi, *, n_blocks: int, h0: int, h1: int) -> jax.Array:
     n_seg = n_blocks // h0 + 1
     k_len, k_val = jax.random.split(key)
-    lengths = jax.random.randint(k_len, (n_seg, _N), h0, h1 + 1)
+    lengths = _random.randint(k_len, (n_seg, _N), h0, h1 + 1)
     ends = jnp.cumsum(lengths, axis=0)  # [n_seg, 9], block where each segment ends
-    levels = jax.random.uniform(k_val, (n_seg, _N), lo.dtype)  # positions in [0, 1]
+    levels = _random.uniform(k_val, (n_seg, _N), lo.dtype)  # positions in [0, 1]
     t = jnp.arange(n_blocks)
     seg = _segment_at(ends, t)
     return positions_to_controls(jnp.take_along_axis(levels, seg, axis=0), lo, hi)
@@ -297,13 +297,13 @@ def _multisine(key, mid, amp, lo, hi, *, n: int, p: int, lines: tuple[int, ...],
         g = odd_group
         n_groups = lines.size // g  # an incomplete last group stays fully excited
         if n_groups:
-            drop = jax.random.randint(k_odd, (n_groups, _N), 0, g)  # left-out member of each group
+            drop = _random.randint(k_odd, (n_groups, _N), 0, g)  # left-out member of each group
             i = np.arange(lines.size)
             member = jnp.asarray(i % g)[:, None]
             in_group = jnp.asarray(i < n_groups * g)[:, None]
             dropped = in_group & (member == drop[jnp.asarray(np.minimum(i // g, n_groups - 1))])
             mag = mag.at[lines].set(jnp.where(dropped, 0.0, 1.0).astype(dtype))
-    phi = 2.0 * jnp.pi * jax.random.uniform(k_phase, (n_bins, _N), dtype)
+    phi = 2.0 * jnp.pi * _random.uniform(k_phase, (n_bins, _N), dtype)
 
     def spectrum(phases):
         return mag * jnp.exp(1j * phases)
@@ -362,13 +362,13 @@ def _profile_segments(key, *, n, p0, p1, c0, c1, a0, a1) -> ProfileSegments:
     n_seg = n // max(1, math.floor(c0 * p0)) + 1
     shape = (n_seg, _N)
     kk, kp, kc, kph, ka, km = jax.random.split(key, 6)
-    kind = jax.random.randint(kk, shape, 0, 3)
-    period = jnp.exp(jax.random.uniform(kp, shape, dtype, math.log(p0), math.log(p1)))
-    n_cyc = jax.random.randint(kc, shape, c0, c1 + 1)
+    kind = _random.randint(kk, shape, 0, 3)
+    period = jnp.exp(_random.uniform(kp, shape, dtype, math.log(p0), math.log(p1)))
+    n_cyc = _random.randint(kc, shape, c0, c1 + 1)
     length = jnp.maximum(1, jnp.rint(n_cyc * period).astype(jnp.int32))
-    phase = jax.random.uniform(kph, shape, dtype)
-    amp = jax.random.uniform(ka, shape, dtype, a0, a1)
-    center = 0.5 * amp + (1.0 - amp) * jax.random.uniform(km, shape, dtype)
+    phase = _random.uniform(kph, shape, dtype)
+    amp = _random.uniform(ka, shape, dtype, a0, a1)
+    center = 0.5 * amp + (1.0 - amp) * _random.uniform(km, shape, dtype)
     start = jnp.cumsum(length, axis=0) - length
     return ProfileSegments(kind=kind, start=start, length=length, period_blocks=period, phase=phase,
                            amplitude=amp, center=center)

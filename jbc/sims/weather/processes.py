@@ -14,6 +14,8 @@ import math
 import jax
 import jax.numpy as jnp
 
+from jbc import _random
+
 from jbc.sims.weather.climate import K_MAX, SyntheticClimate
 
 __all__ = ["GAMMA_TRIES", "ar1", "beta_shape", "daily_clear_sky_index", "draw_blocks", "gamma_from_draws",
@@ -26,7 +28,8 @@ GAMMA_TRIES = 6
 def draw_blocks(key, shapes: dict[str, tuple[int, ...]], normal: tuple[str, ...], dtype) -> dict[str, jax.Array]:
     """Named blocks of independent uniform (or, for the names in ``normal``, standard normal) draws.
 
-    All come from one ``jax.random.uniform`` call, sliced: one threefry
+    All come from one `jbc._random.uniform` call (the same numbers in
+    float32 and float64), sliced: one threefry
     kernel instead of one per block keeps the jitted generator quick to
     compile. The normal blocks come first in the draw, then the uniform
     ones, each group in the order of ``shapes``; normals by the inverse CDF.
@@ -42,8 +45,7 @@ def draw_blocks(key, shapes: dict[str, tuple[int, ...]], normal: tuple[str, ...]
     """
     names = [n for n in shapes if n in normal] + [n for n in shapes if n not in normal]
     sizes = [math.prod(shapes[n]) for n in names]
-    tiny = float(jnp.finfo(dtype).eps) / 4.0
-    flat = jax.random.uniform(key, (sum(sizes),), dtype, minval=tiny, maxval=1.0)
+    flat = _random.uniform(key, (sum(sizes),), dtype)
     n_normal = sum(size for n, size in zip(names, sizes, strict=True) if n in normal)
     flat = jnp.concatenate([jax.scipy.special.ndtri(flat[:n_normal]), flat[n_normal:]])
     blocks, start = {}, 0

@@ -12,6 +12,7 @@ from jbc.sims.energyplus.plant import (
     ENERGYPLUS_VERSION,
     EnergyPlusError,
     EnergyPlusPlant,
+    EnergyPlusWarning,
     energyplus_available,
     prepare_model,
 )
@@ -21,6 +22,7 @@ __all__ = [
     "ENERGYPLUS_VERSION",
     "EnergyPlusError",
     "EnergyPlusPlant",
+    "EnergyPlusWarning",
     "Idf",
     "IdfObject",
     "Mapping",

@@ -16,17 +16,26 @@ on the first day under ``u_warmup``; `open_run` returns the observation at
 the start, `step` applies 9 setpoints for one block and returns the
 observation at its end: values in `jbc.sims.plant.PLANT_CHANNELS` order
 and units (NaN where the mapping gives no variable). An EnergyPlus failure
-raises `EnergyPlusError` with EnergyPlus' own messages; `close` (or leaving
-the ``with`` block) stops the worker and removes the run folder.
+raises `EnergyPlusError` with EnergyPlus' own messages (one paragraph, no
+line breaks); an EnergyPlus warning that changes results (a weather file for
+another place than the model's, `jbc.sims.energyplus.engine.results_changing`)
+is issued as an `EnergyPlusWarning` and kept in `EnergyPlusPlant.run_warnings`.
+`close` (or leaving the ``with`` block) stops the worker and removes the run
+folder. If this process dies without closing (even by SIGKILL), the worker
+notices, stops EnergyPlus and removes the folder; a folder whose owners are
+all dead is also swept when the next run starts (`sweep_stale_run_dirs`).
 """
 
 from __future__ import annotations
 
+import json
+import os
 import shutil
 import socket
 import subprocess
 import sys
 import tempfile
+import warnings
 from multiprocessing.connection import Connection
 from pathlib import Path
 
@@ -35,19 +44,73 @@ from tqdm.auto import tqdm
 
 from jbc import calendar, constraints, signals
 from jbc.signals import Trajectory
-from jbc.sims.weather import Weather
 from jbc.sims.energyplus import idf as _idf
+from jbc.sims.energyplus.engine import one_paragraph, read_error_file
 from jbc.sims.energyplus.mapping import Mapping, load_mapping
 from jbc.sims.interface import Episode
 from jbc.sims.plant.drivers import CONTROL_STEP_S
 from jbc.sims.plant.outputs import PLANT_CHANNELS, PLANT_UNITS
+from jbc.sims.weather import Weather
 
 ENERGYPLUS_VERSION = "25.2"
 _N_CONTROLS = len(signals.CONTROLS)
 
 
+RUN_DIR_PREFIX = "jbc-energyplus-"
+#: In a run folder that jbc removes (not one kept with ``keep_run_dir``): the owning processes' ids.
+OWNER_FILE = "jbc-owner.json"
+
+
 class EnergyPlusError(RuntimeError):
-    """EnergyPlus failed; the message carries its severe and fatal errors."""
+    """EnergyPlus failed; the message (one paragraph) carries its severe and fatal errors."""
+
+
+class EnergyPlusWarning(UserWarning):
+    """EnergyPlus warned about something that changes the results (its message, one paragraph)."""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def _process_space() -> dict:
+    """Where process ids mean something: the host and (on Linux) the pid namespace."""
+    try:
+        ns = os.readlink("/proc/self/ns/pid")
+    except OSError:
+        ns = None
+    return {"host": socket.gethostname(), "pid_ns": ns}
+
+
+def sweep_stale_run_dirs(tmp_dir=None) -> list[Path]:
+    """Remove run folders (``jbc-energyplus-*`` in ``tmp_dir``, default the system's) whose owners are all dead.
+
+    Only folders with an owner file (`OWNER_FILE`, written for runs jbc
+    removes) from this host and pid namespace are considered; folders kept
+    with ``keep_run_dir`` have none and stay. POSIX only (elsewhere nothing
+    is removed). Returns the removed folders.
+    """
+    if os.name != "posix":
+        return []
+    here = _process_space()
+    removed = []
+    for d in Path(tmp_dir or tempfile.gettempdir()).glob(RUN_DIR_PREFIX + "*"):
+        try:
+            owners = json.loads((d / OWNER_FILE).read_text())
+            pids = [int(owners[k]) for k in ("parent", "worker") if owners.get(k) is not None]
+            space = {k: owners[k] for k in here}
+        except (OSError, ValueError, TypeError, KeyError, AttributeError):
+            continue  # not ours, kept, or being written
+        if pids and space == here and not any(_alive(p) for p in pids):
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+    return removed
 
 
 def energyplus_available() -> bool:
@@ -130,6 +193,7 @@ class EnergyPlusPlant:
         self.forecast_params = forecast_params
         self._proc = self._conn = self._run_dir = self._log = None
         self.run_dir: Path | None = None
+        self.run_warnings: list[str] = []  # this run's `EnergyPlusWarning` texts
         self.start_s = self.utc_offset_h = None
         self.n_blocks = self.block = 0
         self._u = None
@@ -214,8 +278,11 @@ class EnergyPlusPlant:
         per_hour = 3600 * self.mapping.zone_steps_per_block / CONTROL_STEP_S
         model = prepare_model(self._model, start_month=m0, start_day=d0, end_month=m1, end_day=d1, year=year,
                               zone_steps_per_hour=int(per_hour))
-        self._run_dir = Path(tempfile.mkdtemp(prefix="jbc-energyplus-"))
+        sweep_stale_run_dirs()
+        self.run_warnings = []
+        self._run_dir = Path(tempfile.mkdtemp(prefix=f"{RUN_DIR_PREFIX}{os.getpid()}-"))
         self.run_dir = self._run_dir
+        self._write_owner(worker=None)
         idf_path = model.write(self._run_dir / "model.idf")
         if isinstance(weather, Weather):
             epw_path = self._run_dir / "weather.epw"
@@ -224,7 +291,8 @@ class EnergyPlusPlant:
             epw_path = Path(weather).resolve()
         spec = dict(actuators=list(self.mapping.controls), u0=[float(x) for x in u0], fixed=dict(self.mapping.fixed),
                     sensors=[s.as_dict() for s in self.mapping.sensors],
-                    zone_steps_per_block=self.mapping.zone_steps_per_block)
+                    zone_steps_per_block=self.mapping.zone_steps_per_block,
+                    cleanup_dir=None if self.keep_run_dir else str(self._run_dir))
         # A fresh interpreter (not multiprocessing, which re-imports __main__ and fails from stdin)
         # talks over a socket pair wrapped as a multiprocessing Connection.
         mine, theirs = socket.socketpair()
@@ -235,6 +303,7 @@ class EnergyPlusPlant:
                                       pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, stdout=self._log,
                                       stderr=subprocess.STDOUT, cwd=self._run_dir)
         theirs.close()
+        self._write_owner(worker=self._proc.pid)
         self._conn = Connection(mine.detach())
         self._conn.send(("start", str(idf_path), str(epw_path), str(self._run_dir / "out"), spec))
         self.start_s, self.utc_offset_h = t0, off
@@ -313,6 +382,14 @@ class EnergyPlusPlant:
         return Trajectory(np.array(rows)[:, keep], self.recorded_channels, tuple(PLANT_UNITS[i] for i in keep),
                           t0 + CONTROL_STEP_S, CONTROL_STEP_S, self.utc_offset_h)
 
+    def _write_owner(self, worker: int | None) -> None:
+        """Record this process and the worker as the run folder's owners (for `sweep_stale_run_dirs`)."""
+        if self.keep_run_dir:
+            return
+        tmp = self._run_dir / (OWNER_FILE + ".tmp")
+        tmp.write_text(json.dumps({"parent": os.getpid(), "worker": worker, **_process_space()}))
+        tmp.replace(self._run_dir / OWNER_FILE)
+
     @property
     def recorded_channels(self) -> tuple[str, ...]:
         """The `channels` the mapping gives (the others are NaN in observations), in `channels` order."""
@@ -360,24 +437,30 @@ class EnergyPlusPlant:
     # -- messages -------------------------------------------------------------
     def _receive(self, kind: str) -> np.ndarray:
         waited = 0.0
-        while not self._conn.poll(1.0):
-            waited += 1.0
-            if self._proc.poll() is not None:
+        while True:
+            while not self._conn.poll(1.0):
+                waited += 1.0
+                if self._proc.poll() is not None:
+                    text = _error_text(self._run_dir)
+                    self.close()
+                    raise EnergyPlusError(f"EnergyPlus stopped without answering ({self._model_name}): {text}")
+                if waited >= self.timeout_s:
+                    self.close()
+                    raise EnergyPlusError(f"EnergyPlus did not answer within {self.timeout_s:g} s "
+                                          f"({self._model_name})")
+            try:
+                msg = self._conn.recv()
+            except EOFError:
                 text = _error_text(self._run_dir)
                 self.close()
-                raise EnergyPlusError(f"EnergyPlus stopped without answering ({self._model_name}):\n{text}")
-            if waited >= self.timeout_s:
-                self.close()
-                raise EnergyPlusError(f"EnergyPlus did not answer within {self.timeout_s:g} s ({self._model_name})")
-        try:
-            msg = self._conn.recv()
-        except EOFError:
-            text = _error_text(self._run_dir)
-            self.close()
-            raise EnergyPlusError(f"EnergyPlus stopped ({self._model_name}):\n{text}") from None
+                raise EnergyPlusError(f"EnergyPlus stopped ({self._model_name}): {text}") from None
+            if msg[0] != "warning":
+                break
+            self.run_warnings.append(msg[1])
+            warnings.warn(f"EnergyPlus on {self._model_name}: {msg[1]}", EnergyPlusWarning, stacklevel=3)
         if msg[0] == "error":
             self.close()
-            raise EnergyPlusError(f"EnergyPlus failed on {self._model_name}:\n{msg[1]}")
+            raise EnergyPlusError(f"EnergyPlus failed on {self._model_name}: {one_paragraph(msg[1])}")
         if msg[0] != kind:
             self.close()
             raise EnergyPlusError(f"EnergyPlus ended early ({msg[0]!r} where a {kind!r} was expected) "
@@ -388,10 +471,9 @@ class EnergyPlusPlant:
 
 
 def _error_text(run_dir: Path | None) -> str:
-    from jbc.sims.energyplus.engine import read_error_file
-
+    """EnergyPlus' severe and fatal messages and the worker's last output, one paragraph."""
     if run_dir is None:
         return ""
     log = run_dir / "worker.log"
     tail = log.read_text(errors="replace").strip().splitlines()[-15:] if log.exists() else []
-    return read_error_file(run_dir / "out") + ("\nworker output:\n" + "\n".join(tail) if tail else "")
+    return read_error_file(run_dir / "out") + (" Worker output: " + one_paragraph(tail) if tail else "")

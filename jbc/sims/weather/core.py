@@ -147,7 +147,7 @@ class Weather(Struct, calendar.UniformTimeAxis):
         return dataclasses.replace(self, **arrays, start_s=self.start_s + first * self.step_s)
 
     def resample(self, step_s: float) -> "Weather":
-        """The same weather on a finer or coarser grid; see `resample`."""
+        """The same weather on a finer or coarser grid, energy conserved and kept admissible; see `resample`."""
         from jbc.sims.weather.resampling import resample
 
         return resample(self, step_s)

@@ -1,7 +1,9 @@
 """EnergyPlus weather (EPW) files: read into a `Weather`, write one back.
 
 An EPW file has eight header lines (``LOCATION`` first, ``DATA PERIODS``
-last) and then one comma-separated row of 35 fields per record. Row times
+last) and then one comma-separated row of 35 fields per record, as many
+records as the ``DATA PERIODS`` line declares (its start and end dates at
+its records per hour). Row times
 are local standard time with the hour *ending* at ``Hour`` (1-24); the
 irradiance fields hold the energy of the preceding interval (Wh/m2 per hour,
 i.e. the interval mean in W/m2), temperature and humidity the value at the
@@ -16,6 +18,7 @@ from __future__ import annotations
 import calendar as _pycalendar
 import dataclasses
 import datetime
+import re
 import warnings
 from pathlib import Path
 
@@ -50,6 +53,7 @@ class EpwHeader:
       lines: the eight header lines as read (``write_epw`` reuses lines 2-7).
       records_per_hour: from ``DATA PERIODS``.
       start_weekday: weekday of the first record's day (``"sunday"``...), or ``None``.
+      periods: the declared data periods as ``((start month, day), (end month, day))``.
     """
 
     city: str
@@ -61,6 +65,19 @@ class EpwHeader:
     lines: tuple[str, ...]
     records_per_hour: int
     start_weekday: str | None
+    periods: tuple[tuple[tuple[int, int], tuple[int, int]], ...] = ()
+
+    def declared_days(self, leap: bool) -> int:
+        """Days the data periods span (``leap``: whether February has 29 days), a period may wrap 31 Dec."""
+        year = 2016 if leap else 2017
+        days = 0
+        for (m0, d0), (m1, d1) in self.periods:
+            n = (datetime.date(year, m1, d1) - datetime.date(year, m0, d0)).days + 1
+            days += n if n > 0 else n + (366 if leap else 365)
+        return days
+
+    def describe_periods(self) -> str:
+        return ", ".join(f"{m0}/{d0}-{m1}/{d1}" for (m0, d0), (m1, d1) in self.periods)
 
 
 def _fail(path, line_no, what) -> ValueError:
@@ -100,9 +117,26 @@ def _parse_header(lines: list[str], path) -> EpwHeader:
     if rph < 1 or rph > 60 or rph != int(rph) or 60 % int(rph):
         raise _fail(path, N_HEADER, f"DATA PERIODS records per hour: expected a divisor of 60, got {periods[2]!r}")
     weekday = periods[4].lower() if periods[4].lower() in _WEEKDAYS else None
+    n_periods = _number(periods[1], path, N_HEADER, "DATA PERIODS number of periods")
+    if n_periods < 1 or n_periods != int(n_periods) or len(periods) < 3 + 4 * int(n_periods):
+        raise _fail(path, N_HEADER, f"DATA PERIODS: expected a number of periods >= 1 followed by name, start "
+                                    f"weekday, start date and end date for each, got {lines[N_HEADER - 1][:80]!r}")
+    spans = tuple((_month_day(periods[5 + 4 * i], path, "start"), _month_day(periods[6 + 4 * i], path, "end"))
+                  for i in range(int(n_periods)))
     return EpwHeader(city=loc[1], region=loc[2], country=loc[3], source=loc[4], wmo=loc[5],
                      location=location, lines=tuple(lines[:N_HEADER]), records_per_hour=int(rph),
-                     start_weekday=weekday)
+                     start_weekday=weekday, periods=spans)
+
+
+def _month_day(text: str, path, which: str) -> tuple[int, int]:
+    """``m/d`` (or ``m/d/yyyy``) of a ``DATA PERIODS`` date; the day must exist in a leap year."""
+    m = re.fullmatch(r"\s*(\d{1,2})\s*/\s*(\d{1,2})\s*(?:/\s*\d{4}\s*)?", text)
+    try:
+        month, day = int(m[1]), int(m[2])
+        datetime.date(2016, month, day)
+    except (TypeError, ValueError):
+        raise _fail(path, N_HEADER, f"DATA PERIODS {which} date: expected month/day, got {text!r}") from None
+    return month, day
 
 
 def read_epw_header(path) -> EpwHeader:
@@ -144,7 +178,11 @@ def read_epw(path, *, year: int | None = None, fill_missing: bool = True) -> Wea
       ``wind`` (m/s) as float64 NumPy-backed JAX arrays.
 
     Raises:
-      ValueError: naming the line and field of anything malformed.
+      ValueError: naming the file, line and field of anything malformed: a
+        data row without exactly 35 fields (a row cut short), a record out of
+        sequence, a value out of range, or fewer (or more) rows than the
+        ``DATA PERIODS`` line declares (a truncated file; the message gives
+        the declared period and the rows found).
     """
     path = Path(path)
     if not path.is_file():
@@ -161,8 +199,9 @@ def read_epw(path, *, year: int | None = None, fill_missing: bool = True) -> Wea
     stamps = np.empty((n, 4), dtype=np.int64)  # month, day, hour, minute
     for k, (line_no, line) in enumerate(rows):
         fields = line.split(",")
-        if len(fields) < 22:
-            raise _fail(path, line_no, f"expected {N_FIELDS} comma-separated fields, got {len(fields)}")
+        if len(fields) != N_FIELDS:
+            raise _fail(path, line_no, f"expected {N_FIELDS} comma-separated fields, got {len(fields)}"
+                        + (" (the row is cut short)" if len(fields) < N_FIELDS else ""))
         for j, label in enumerate(("month", "day", "hour", "minute")):
             v = _number(fields[1 + j], path, line_no, label)
             if v != int(v):
@@ -199,6 +238,18 @@ def read_epw(path, *, year: int | None = None, fill_missing: bool = True) -> Wea
         raise _fail(path, rows[k][0], f"record out of sequence: month/day/hour {month[k]}/{day[k]}/{hour[k]}, "
                                       f"expected {exp_month[k]}/{exp_dom[k]}/{exp_hour[k]} for consecutive "
                                       f"records at {header.records_per_hour} per hour")
+    (m0, d0), _ = header.periods[0]
+    if (m0, d0) != (month[0], day[0]):
+        raise _fail(path, rows[0][0], f"the first record is on {month[0]}/{day[0]}, the DATA PERIODS line "
+                                      f"(line {N_HEADER}) declares a start on {m0}/{d0}")
+    leap = has_feb29 or any((2, 29) in span for span in header.periods)
+    n_declared = header.declared_days(leap) * 24 * header.records_per_hour
+    if n != n_declared:
+        raise ValueError(
+            f"{path}: DATA PERIODS (line {N_HEADER}) declares {header.describe_periods()} "
+            f"({n_declared // (24 * header.records_per_hour)} days, {n_declared} records at "
+            f"{header.records_per_hour} per hour), found {n} data rows: "
+            + ("the file is truncated" if n < n_declared else "the file holds more than its header declares"))
     for name, col, label, code in COLUMNS:
         v = data[name]
         missing = v >= code - 1e-9

@@ -6,7 +6,10 @@ linearly between the old stamps. Irradiances go through a monotone cubic
 Hermite interpolant of the *cumulative* irradiation, with boundary rates
 from the neighbouring means limited as Fritsch and Carlson (1980) prescribe:
 every old interval keeps exactly its energy, no value goes negative, and an
-interval of zeros (night) stays zero. On a smooth day it comes within about
+interval of zeros (night) stays zero. An interval whose interpolant would
+rise above the channel's admissible range is blended towards its flat mean
+just enough to stay within it (`split_within_range`), so a valid `Weather`
+resamples to a valid one. On a smooth day it comes within about
 1 % of the true sub-hourly profile, where repeating the hourly mean errs by
 over 10 %.
 
@@ -21,7 +24,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from jbc.sims.weather.core import IRRADIANCE_FIELDS, Weather
+from jbc.sims.weather.core import IRRADIANCE_FIELDS, RANGES, Weather
 
 
 def _boundary_rates(cum: jnp.ndarray) -> jnp.ndarray:
@@ -71,6 +74,42 @@ def _interp_states(x: jnp.ndarray, n: int) -> jnp.ndarray:
     return (prev[:, None] + (x - prev)[:, None] * frac).reshape(-1)
 
 
+def split_within_range(means: jnp.ndarray, n: int, upper: float) -> jnp.ndarray:
+    """Split interval means ``[T]`` into ``n`` sub-interval means each, ``[T * n]``, none above ``upper``.
+
+    Starts from the energy-conserving interpolant of
+    `split_interval_means` ``s`` (non-negative,
+    exact interval means ``m``). An interval whose largest sub-value
+    exceeds ``upper`` (an isolated bright hour between dark ones can
+    overshoot its mean by 40 %) is replaced by the blend of the interpolant
+    with the piecewise-constant hold shape ``m``,
+
+        x_j = m + alpha * (s_j - m),   alpha = (upper - m) / (max_j s_j - m)  in [0, 1],
+
+    the one nearest the interpolant whose peak is ``upper``. The blend is a
+    convex combination of two shapes with mean ``m``, so the interval keeps
+    its energy exactly and stays in ``[0, upper]`` whenever ``0 <= m <= upper``
+    (an input mean above ``upper`` is inadmissible; it is held and clipped).
+    Intervals within range are returned unchanged (bit for bit).
+
+    Args:
+      means: interval means ``[T]``, W/m2, in ``[0, upper]``.
+      n: sub-intervals per interval (static).
+      upper: the largest admissible value (e.g. ``RANGES["dni"][1]``).
+
+    Returns:
+      ``[T * n]`` sub-interval means in ``[0, upper]``; jittable, differentiable.
+    """
+    means = jnp.asarray(means)
+    s = split_interval_means(means, n).reshape(-1, n)  # [T, n]
+    m = means[:, None]
+    peak = s.max(axis=1, keepdims=True)
+    over = peak > upper
+    alpha = jnp.clip((upper - m) / jnp.where(over, peak - m, 1.0), 0.0, 1.0)
+    blend = jnp.clip(m + alpha * (s - m), 0.0, upper)
+    return jnp.where(over, blend, s).reshape(-1)
+
+
 def resample(weather: Weather, step_s: float) -> Weather:
     """``weather`` on a grid of ``step_s`` seconds (see the module docstring).
 
@@ -89,7 +128,7 @@ def resample(weather: Weather, step_s: float) -> Weather:
         if not np.isclose(n * step_s, old):
             raise ValueError(f"resample: step_s={step_s} s must divide the current step {old} s")
         series = {
-            k: (split_interval_means(v, n) if k in IRRADIANCE_FIELDS else _interp_states(v, n))
+            k: (split_within_range(v, n, RANGES[k][1]) if k in IRRADIANCE_FIELDS else _interp_states(v, n))
             for k, v in weather.series().items()
         }
         return dataclasses.replace(weather, **series, start_s=weather.start_s - old + step_s, step_s=step_s)

@@ -1,11 +1,128 @@
-"""The ``jbc`` command line: ``jbc <command> --help`` for each command."""
+"""The ``jbc`` command line: ``jbc <command> --help`` for each command.
+
+Every expected failure (a bad option, bad input, a file that cannot be
+written, EnergyPlus failing or missing, an output folder in use) ends the
+command with one line ``jbc <command>: error: ...`` on stderr and exit
+status 2; ``jbc --debug <command>`` shows the traceback instead. Library
+warnings print as ``jbc <command>: warning: ...``. This module imports no
+JAX until a command runs, so ``jbc --help`` is instant.
+"""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import sys
+import warnings
 from pathlib import Path
+
+from jbc import __version__, _lock
+
+#: ``jbc.control.rule_based.RULE_BASED``'s names (tests/test_bad_input_cli.py checks), so ``--help`` needs no JAX.
+CONTROLLERS = ("rb19", "rb19_5", "rb20", "rb21")
+
+_ENERGYPLUS_INSTALL = 'pip install ".[energyplus]" in a jbc checkout, pip install "jbc[energyplus]" otherwise'
+_LOCK_NAME = ".jbc.lock"
+
+
+class _Failure(Exception):
+    """An expected failure the CLI itself finds (missing EnergyPlus, an unusable --out): its message is the line."""
+
+
+class _UsageError(Exception):
+    """A bad command line (argparse's complaint): ``prog`` is the (sub)command that refused it."""
+
+    def __init__(self, prog: str, message: str):
+        super().__init__(message)
+        self.prog = prog
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad command line raises `_UsageError` for `main` instead of printing usage and exiting."""
+
+    def error(self, message):
+        raise _UsageError(self.prog, message.removeprefix("argument "))
+
+
+# -- option types: checked at parse time, the message names the option (argparse prefixes it) -----------------------
+def _number(text: str, what: str, *, minimum: float, strict: bool) -> float:
+    """``text`` as a finite float above ``minimum``; ``what`` completes "expected ...", e.g. ``"a finite gamma"``."""
+    try:
+        x = float(text)
+    except ValueError:
+        x = None
+    if x is None or not math.isfinite(x) or (x <= minimum if strict else x < minimum):
+        raise argparse.ArgumentTypeError(f"expected {what} {'>' if strict else '>='} {minimum:g}, got {text}")
+    return x
+
+
+def _integer(text: str, what: str, *, minimum: int, maximum: int | None = None) -> int:
+    """``text`` as an int in range; ``what`` completes "expected ...", e.g. ``"a whole number of days"``."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = None
+    if n is None or n < minimum or (maximum is not None and n > maximum):
+        span = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
+        raise argparse.ArgumentTypeError(f"expected {what} {span}, got {text}")
+    return n
+
+
+def _days(text: str) -> float:
+    days = _number(text, "a finite number of days", minimum=0, strict=True)
+    if round(days * 96) < 1:
+        raise argparse.ArgumentTypeError(f"expected at least one 15-minute block ({1 / 96:.4f} days), got {text}")
+    return days
+
+
+def _warmup_days(text: str) -> float:
+    return _number(text, "a finite number of days", minimum=0, strict=False)
+
+
+def _whole_days(text: str) -> int:
+    return _integer(text, "a whole number of days", minimum=1)
+
+
+def _seed(text: str) -> int:
+    return _integer(text, "an integer seed", minimum=0, maximum=2**32 - 1)
+
+
+def _count(what: str, minimum: int = 1):
+    def parse(text: str) -> int:
+        return _integer(text, f"a whole number of {what}", minimum=minimum)
+
+    return parse
+
+
+def _positive(what: str):
+    def parse(text: str) -> float:
+        return _number(text, f"a finite {what}", minimum=0, strict=True)
+
+    return parse
+
+
+def _out_folder(text: str) -> Path:
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{path} is a file, expected a folder (it is created if absent)")
+    return path
+
+
+def _out_file(text: str) -> Path:
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{path} is a folder, expected a file name")
+    return path
+
+
+def _require_energyplus(asked_by: str = "") -> None:
+    """A one-line `_Failure` naming what is missing and how to install it, unless EnergyPlus' Python API imports."""
+    from jbc.sims.energyplus.plant import energyplus_available
+
+    if not energyplus_available():
+        raise _Failure(f"{asked_by}{': ' if asked_by else ''}EnergyPlus 25.2 is not installed (no Python module "
+                       f"pyenergyplus); install it with {_ENERGYPLUS_INSTALL}")
 
 
 def _enable_x64() -> None:
@@ -58,6 +175,7 @@ def _plant(args, stack: contextlib.ExitStack, *, energyplus_params: bool = False
 
     if args.plant == "jax":
         return plant.JaxPlant(plant.energyplus_params() if energyplus_params else plant.default_params())
+    _require_energyplus("--plant energyplus")
     from jbc.sims.energyplus import EnergyPlusPlant
 
     if args.idf is None:
@@ -69,14 +187,16 @@ def _cmd_simulate(args) -> int:
     from jbc.control.rule_based import RULE_BASED
     from jbc.experiments.closed_loops import run_controllers
 
-    names = list(RULE_BASED) if args.controller == "all" else [args.controller]
-    weather, label = _simulation_weather(args)
+    names = list(CONTROLLERS) if args.controller == "all" else [args.controller]
     with contextlib.ExitStack() as stack:
-        runs = run_controllers({n: RULE_BASED[n] for n in names}, _plant(args, stack), weather, start=args.start,
+        plant = _plant(args, stack)  # first: a missing EnergyPlus is found before the weather is made
+        weather, label = _simulation_weather(args)
+        runs = run_controllers({n: RULE_BASED[n] for n in names}, plant, weather, start=args.start,
                                days=args.days, warmup_days=args.warmup_days, out=args.out, weather_label=label,
                                progress=not args.quiet)
     print(runs.table)
-    print(f"\nresults: {args.out}/ (trajectories *.h5, figures *.png, kpis.md)")
+    print(f"\nresults: {args.out}/ (trajectories *.h5, figures *.png, kpis.md"
+          f"{', controllers.png' if runs.comparison else ''})")
     return 0
 
 
@@ -84,6 +204,7 @@ def _cmd_compare_plants(args) -> int:
     from jbc.eval.plant_comparison import format_comparison_table
     from jbc.experiments.plant_comparison import compare_plants
     from jbc.sims import plant
+    _require_energyplus()
     from jbc.sims.energyplus import EnergyPlusPlant
 
     sets = tuple(s.strip() for s in args.controls.split(",") if s.strip())
@@ -138,8 +259,13 @@ def _cmd_identify(args) -> int:
 def _cmd_evaluate(args) -> int:
     from jbc.eval.forecast import WINDOWS, format_forecast_table, plot_error_distributions
     from jbc.experiments import datasets
-    from jbc.experiments.identification import PAPER_LSSNL, evaluate_files
+    from jbc.experiments.identification import PAPER_LSSNL, evaluate_files, model_labels
 
+    # before the test set is made: a missing model file or one given twice
+    missing = [str(p) for p in args.models if not p.is_file()]
+    if missing:
+        raise ValueError(f"MODEL.h5: no such file {', '.join(missing)}")
+    model_labels(args.models)
     if args.test_data is not None:
         test, _ = datasets.load_dataset(args.test_data)
         source = f"test set {Path(args.test_data).name}"
@@ -162,56 +288,63 @@ def _cmd_evaluate(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="jbc", description="JAX building control: plant, models, MPC.")
+    parser = _Parser(prog="jbc", description="JAX building control: plant, models, MPC.")
+    parser.add_argument("--version", action="version", version=f"jbc {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the full traceback of a failure")
+    # --debug also after the command; SUPPRESS keeps the global value when it is not given there
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("weather", help="monthly summary of a weather file or of synthetic Barcelona weather",
-                       description="Print mean/min/max temperature, mean daily GHI and the PV yield of the "
-                                   "default system per month; optionally draw it.")
+    def add(name, **kwargs):
+        return sub.add_parser(name, parents=[common], **kwargs)
+
+    p = add("weather", help="monthly summary of a weather file or of synthetic Barcelona weather",
+            description="Print mean/min/max temperature, mean daily GHI and the PV yield of the "
+                        "default system per month; optionally draw it.")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--epw", type=Path, help="an EnergyPlus weather file")
-    src.add_argument("--seed", type=int, default=0, help="seed of the synthetic weather (default 0)")
-    p.add_argument("--years", type=int, default=1, help="years of synthetic weather (default 1)")
+    src.add_argument("--seed", type=_seed, default=0, help="seed of the synthetic weather (default 0)")
+    p.add_argument("--years", type=_count("years"), default=1, help="years of synthetic weather (default 1)")
     p.add_argument("--pv", choices=("paper", "energyplus"), default="paper",
                    help="PV system: the paper's 10.8 kWp at 40 deg, or the EnergyPlus model's own")
-    p.add_argument("--plot", type=Path, metavar="FILE.png", help="write a figure")
+    p.add_argument("--plot", type=_out_file, metavar="FILE.png", help="write a figure")
     p.set_defaults(run=_cmd_weather)
 
-    from jbc.control.rule_based import RULE_BASED
-
-    p = sub.add_parser("simulate", help="run controllers on the JAX plant and print the KPI table",
-                       description="Closed-loop runs with perfect forecasts; writes each trajectory (HDF5), a "
-                                   "figure per controller and the KPI table to --out.")
-    p.add_argument("--controller", choices=("all", *RULE_BASED), default="all",
+    p = add("simulate", help="run controllers on the JAX plant and print the KPI table",
+            description="Closed-loop runs with perfect forecasts; writes each trajectory (HDF5), a "
+                        "figure per controller and the KPI table to --out.")
+    p.add_argument("--controller", choices=("all", *CONTROLLERS), default="all",
                    help="rule-based controller (default: all four)")
     p.add_argument("--start", default="02-01", help="first day, MM-DD or YYYY-MM-DD (default 02-01)")
-    p.add_argument("--days", type=float, default=59.0, help="days to record (default 59: February and March)")
-    p.add_argument("--warmup-days", type=float, default=7.0, help="closed-loop days before the start (default 7)")
+    p.add_argument("--days", type=_days, default=59.0, help="days to record (default 59: February and March)")
+    p.add_argument("--warmup-days", type=_warmup_days, default=7.0,
+                   help="closed-loop days before the start (default 7)")
     p.add_argument("--weather", default="synthetic", help="'synthetic' (default) or an EPW file")
-    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic weather (default 0)")
-    p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default ./out)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the synthetic weather (default 0)")
+    p.add_argument("--out", type=_out_folder, default="out", help="output folder (default ./out)")
     p.add_argument("--plant", choices=("jax", "energyplus"), default="jax",
                    help="the JAX plant (default) or the EnergyPlus model (needs jbc[energyplus] and --idf)")
     p.add_argument("--idf", type=Path, help="EnergyPlus model for --plant energyplus")
     p.add_argument("--mapping", type=Path, help="control/channel mapping JSON for --idf (default: Energym apartments)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(run=_cmd_simulate)
+    p.set_defaults(run=_cmd_simulate, lock="folder")
 
-    p = sub.add_parser("compare-plants", help="the JAX plant against EnergyPlus under identical controls",
-                       description="Drive both plants open loop with the same controls (rule-based and random "
-                                   "piecewise-constant) and print the JAX plant's errors; writes both trajectories "
-                                   "(HDF5) and a figure per control set to --out. Needs jbc[energyplus].")
+    p = add("compare-plants", help="the JAX plant against EnergyPlus under identical controls",
+            description="Drive both plants open loop with the same controls (rule-based and random "
+                        "piecewise-constant) and print the JAX plant's errors; writes both trajectories "
+                        "(HDF5) and a figure per control set to --out. Needs jbc[energyplus].")
     p.add_argument("--idf", type=Path, required=True, help="the EnergyPlus model (9.5 or 25.2 input)")
     p.add_argument("--weather", type=Path, required=True, help="EPW file (both plants read it)")
     p.add_argument("--mapping", type=Path, help="control/channel mapping JSON (default: Energym apartments)")
     p.add_argument("--start", default="02-01", help="first day, MM-DD (default 02-01)")
-    p.add_argument("--days", type=float, default=14.0, help="whole days (default 14)")
+    p.add_argument("--days", type=_whole_days, default=14, help="whole days (default 14)")
     p.add_argument("--controls", default="rb19,rb19_5,rb20,rb21,random",
                    help="comma-separated control sets (default: all five)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random excitation (default 0)")
-    p.add_argument("--out", type=Path, default=Path("out/compare"), help="output folder (default ./out/compare)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the random excitation (default 0)")
+    p.add_argument("--out", type=_out_folder, default="out/compare", help="output folder (default ./out/compare)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(run=_cmd_compare_plants)
+    p.set_defaults(run=_cmd_compare_plants, lock="folder")
 
     def plant_args(p):
         p.add_argument("--plant", choices=("jax", "energyplus"), default="jax",
@@ -221,49 +354,119 @@ def build_parser() -> argparse.ArgumentParser:
                        help="'synthetic' (default: seeded synthetic Barcelona) or an EPW file")
         p.add_argument("--quiet", action="store_true", help="no progress bars")
 
-    p = sub.add_parser("identify", help="identify an LSS-NL model (N4SID + Kalman + RBF ridge)",
-                       description="Generate the paper's multisine training set and fit LSS-NL; writes HDF5.")
-    p.add_argument("--points", type=int, default=4000, help="15-minute training samples (default 4000)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the excitation and synthetic weather (default 1)")
-    p.add_argument("--order", type=int, default=8, help="state dimension (default 8)")
-    p.add_argument("--block-rows", type=int, default=20, help="N4SID block rows (default 20)")
-    p.add_argument("--gamma", type=float, default=0.1, help="RBF kernel gamma (default 0.1)")
-    p.add_argument("--alpha", type=float, default=1.0, help="ridge alpha (default 1.0)")
-    p.add_argument("--out", type=Path, default=Path("model.h5"), help="model file (default model.h5)")
+    p = add("identify", help="identify an LSS-NL model (N4SID + Kalman + RBF ridge)",
+            description="Generate the paper's multisine training set and fit LSS-NL; writes HDF5.")
+    p.add_argument("--points", type=_count("points"), default=4000, help="15-minute training samples (default 4000)")
+    p.add_argument("--seed", type=_seed, default=1, help="seed of the excitation and synthetic weather (default 1)")
+    p.add_argument("--order", type=_count("states"), default=8, help="state dimension (default 8)")
+    p.add_argument("--block-rows", type=_count("block rows", 2), default=20, help="N4SID block rows (default 20)")
+    p.add_argument("--gamma", type=_positive("gamma"), default=0.1, help="RBF kernel gamma (default 0.1)")
+    p.add_argument("--alpha", type=_positive("alpha"), default=1.0, help="ridge alpha (default 1.0)")
+    p.add_argument("--out", type=_out_file, default="model.h5", help="model file (default model.h5)")
     plant_args(p)
-    p.set_defaults(run=_cmd_identify)
+    p.set_defaults(run=_cmd_identify, lock="file")
 
-    p = sub.add_parser("evaluate", help="forecast errors of models on the January-April test set",
-                       description="Sliding windows of one hour and one day; MAE and sMRAE of temperatures and "
-                                   "thermal power, in the paper's appendix format.")
+    p = add("evaluate", help="forecast errors of models on the January-April test set",
+            description="Sliding windows of one hour and one day; MAE and sMRAE of temperatures and "
+                        "thermal power, in the paper's appendix format.")
     p.add_argument("models", nargs="+", type=Path, metavar="MODEL.h5")
-    p.add_argument("--test-seed", type=int, default=0, help="seed of the test set (default 0)")
+    p.add_argument("--test-seed", type=_seed, default=0, help="seed of the test set (default 0)")
     p.add_argument("--stop", default="05-01", help="end of the test set (default 05-01: January to April)")
     p.add_argument("--test-data", type=Path, help="a saved test dataset instead of generating one")
     p.add_argument("--paper", action="store_true", help="append the paper's LSS-NL rows")
-    p.add_argument("--plot", type=Path, metavar="FILE.png", help="temperature and power error distributions")
+    p.add_argument("--plot", type=_out_file, metavar="FILE.png", help="temperature and power error distributions")
     plant_args(p)
     p.set_defaults(run=_cmd_evaluate)
 
-    p = sub.add_parser("energyplus", help="EnergyPlus model tools", description="EnergyPlus model tools.")
+    p = add("energyplus", help="EnergyPlus model tools", description="EnergyPlus model tools.")
     esub = p.add_subparsers(dest="energyplus_command", required=True)
-    q = esub.add_parser("upgrade", help="upgrade the Energym model from EnergyPlus 9.5 to 25.2 input",
+    q = esub.add_parser("upgrade", parents=[common], help="upgrade the Energym model from EnergyPlus 9.5 to 25.2 input",
                         description="Apply the edits the Energym apartments model needs for EnergyPlus 25.2 and "
                                     "replace its FMU ExternalInterface objects by Schedule:Constant objects; "
                                     "writes OUT.idf and OUT.interface.json. Refuses classes it has no rule for.")
     q.add_argument("src", type=Path, metavar="IN.idf")
-    q.add_argument("dst", type=Path, metavar="OUT.idf")
+    q.add_argument("dst", type=_out_file, metavar="OUT.idf")
     q.set_defaults(run=_cmd_energyplus_upgrade)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    _enable_x64()
+def _one_line(text: str) -> str:
+    """``text`` on one line: its lines, stripped, joined by `` | ``."""
+    return " | ".join(line.strip() for line in str(text).splitlines() if line.strip())
+
+
+def _os_error(err: OSError, args) -> str:
+    """An `OSError` as "path: what", naming the output where the error itself names no file."""
+    what = err.strerror or str(err) or type(err).__name__
+    if err.filename is not None:
+        where = f"{err.filename}" + (f" -> {err.filename2}" if err.filename2 is not None else "")
+        return f"{where}: {what}"
+    out = getattr(args, "out", None)
+    return f"{what} (writing to {out})" if out is not None and err.strerror else what
+
+
+@contextlib.contextmanager
+def _output_lock(args, command: str):
+    """Hold ``--out``'s lock for the run: ``DIR/.jbc.lock``, or ``.NAME.jbc.lock`` beside an output file."""
+    kind = getattr(args, "lock", None)
+    if kind is None:
+        yield
+        return
+    out = Path(args.out)
+    folder = out if kind == "folder" else out.parent
     try:
-        return args.run(args)
-    except ValueError as err:  # bad input: a clear message, no traceback
-        print(f"jbc {args.command}: error: {err}", file=sys.stderr)
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise _Failure(f"--out {out}: cannot create the folder {folder} ({err.strerror or err})") from None
+    lock_file = folder / (_LOCK_NAME if kind == "folder" else f".{out.name}{_LOCK_NAME}")
+    try:
+        with _lock.hold(lock_file, command):
+            yield
+    except _lock.LockHeld as err:
+        who = ", ".join(x for x in (f"pid {err.pid}" if err.pid is not None else "", err.command or "") if x)
+        raise _Failure(f"--out {out}: in use by another jbc run{f' ({who})' if who else ''}; wait for it or "
+                       f"choose another --out") from None
+
+
+def _expected(err: BaseException) -> bool:
+    """Whether ``err`` is a failure of the input or the environment (one line), not a bug (a traceback)."""
+    if isinstance(err, (_Failure, ValueError, OSError)):
+        return True
+    ep = sys.modules.get("jbc.sims.energyplus.plant")  # not imported: EnergyPlus cannot have failed
+    return ep is not None and isinstance(err, ep.EnergyPlusError)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``jbc ARGV``; the exit status (0, 2 on an expected failure, 130 on Ctrl-C)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except _UsageError as err:
+        print(f"{err.prog}: error: {_one_line(err)}", file=sys.stderr)
+        return 2
+    command = " ".join(["jbc", args.command] + ([args.energyplus_command]
+                                                if getattr(args, "energyplus_command", None) else []))
+
+    def show_warning(message, category, filename, lineno, file=None, line=None):
+        where = f" ({category.__name__}, {filename}:{lineno})" if args.debug else ""
+        print(f"{command}: warning: {_one_line(message)}{where}", file=sys.stderr)
+
+    try:
+        with warnings.catch_warnings():
+            warnings.showwarning = show_warning
+            with _output_lock(args, command):
+                _enable_x64()
+                return args.run(args)
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(f"{command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # sorted by _expected: bugs still raise
+        if args.debug or not _expected(err):
+            raise
+        message = _os_error(err, args) if isinstance(err, OSError) else _one_line(err)
+        print(f"{command}: error: {message or type(err).__name__}", file=sys.stderr)
         return 2
 
 

@@ -54,8 +54,8 @@ def test_simulate_writes_trajectory_figure_and_table(tmp_path, capsys):
     assert not (out / "rb20.checkpoint.h5").exists()
 
 
-@pytest.mark.parametrize("days, message", [("nan", "days: expected a finite number of days >= 0, got nan"),
-                                           ("0", "days: expected a positive number of days")])
+@pytest.mark.parametrize("days, message", [("nan", "--days: expected a finite number of days > 0, got nan"),
+                                           ("0", "--days: expected a finite number of days > 0, got 0")])
 def test_simulate_refuses_bad_days(tmp_path, capsys, days, message):
     assert cli.main(["simulate", "--controller", "rb20", "--days", days, "--out", str(tmp_path), "--quiet"]) == 2
     assert message in capsys.readouterr().err

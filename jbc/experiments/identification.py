@@ -8,7 +8,10 @@ or read from a dataset file), one-hour and one-day forecast errors.
 
 from __future__ import annotations
 
+import math
+import os
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,12 +71,59 @@ def identify_lss_nl(points: int, seed: int, *, out: str | Path, plant: Plant | N
 
 
 def model_labels(paths) -> list[str]:
-    """One label per model file: its stem, or its path where two stems are equal."""
-    stems = [Path(p).stem for p in paths]
-    return [s if stems.count(s) == 1 else str(p) for s, p in zip(stems, paths)]
+    """One unique label per model file: its stem, or where stems repeat, the shortest path suffix that tells it apart.
+
+    ``["a.h5", "b/m.h5", "c/m.h5", "m.h5"]`` gives ``["a", "b/m", "c/m", "m"]``
+    (suffixes of the paths relative to the folder they share).
+
+    Raises:
+      ValueError: one file is given twice (after resolving ``.``, ``..`` and links).
+    """
+    paths = [Path(p) for p in paths]
+    resolved = [p.resolve() for p in paths]
+    first: dict[Path, Path] = {}
+    for p, r in zip(paths, resolved):
+        if r in first:
+            raise ValueError(f"MODEL.h5: {first[r]} is given twice" + (f" (also as {p})" if str(p) != str(first[r])
+                                                                        else ""))
+        first[r] = p
+    stems = [p.stem for p in paths]
+    labels = list(stems)
+    for stem in set(stems):
+        group = [i for i, s in enumerate(stems) if s == stem]
+        if len(group) == 1:
+            continue
+        try:
+            root = Path(os.path.commonpath([resolved[i].parent for i in group]))
+        except ValueError:  # different drives
+            root = None
+        parts = {i: (resolved[i].relative_to(root) if root is not None else resolved[i]).with_suffix("").parts
+                 for i in group}
+        for i in group:
+            others = [parts[j] for j in group if j != i]
+            k = next((k for k in range(1, len(parts[i]) + 1) if all(o[-k:] != parts[i][-k:] for o in others)),
+                     len(parts[i]))
+            labels[i] = "/".join(parts[i][-k:])
+        taken = [labels[i] for i in group]
+        for i in group:  # only the suffix differs (m.h5, m.hdf5): the relative path with it
+            if taken.count(labels[i]) > 1:
+                labels[i] = (resolved[i].relative_to(root) if root is not None else resolved[i]).as_posix()
+    return labels
 
 
 def evaluate_files(paths, test: Trajectory) -> dict[str, dict[str, ForecastErrors]]:
-    """Forecast errors of the models in ``paths`` on ``test``: ``{label: {window: ForecastErrors}}`` (`model_labels`)."""
-    models = {label: load_lss_nl(p)[0] for label, p in zip(model_labels(paths), paths)}
-    return evaluate_models(models, test)
+    """Forecast errors of the models in ``paths`` on ``test``: ``{label: {window: ForecastErrors}}`` (`model_labels`).
+
+    A model whose errors come out NaN (its predictions hold NaN or inf)
+    gets a `UserWarning` naming it and its file.
+    """
+    labels = model_labels(paths)
+    models = {label: load_lss_nl(p)[0] for label, p in zip(labels, paths)}
+    results = evaluate_models(models, test)
+    for label, p in zip(labels, paths):
+        bad = [w for w, e in results[label].items()
+               if any(math.isnan(float(v)) for v in (e.mae_t, e.mae_p, e.smrae_t, e.smrae_p))]
+        if bad:
+            warnings.warn(f"model {label} ({p}): its forecasts hold NaN, so its errors are NaN ({', '.join(bad)} "
+                          f"ahead)", UserWarning, stacklevel=2)
+    return results

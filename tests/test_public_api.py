@@ -22,7 +22,7 @@ PUBLIC = {
     ],
     "jbc.sims.weather": ["BARCELONA", "Location", "Weather", "read_epw", "resample", "synthetic_weather", "write_epw"],
     "jbc.sims.energyplus": [
-        "ENERGYPLUS_VERSION", "EnergyPlusError", "EnergyPlusPlant", "Idf", "IdfObject", "Mapping",
+        "ENERGYPLUS_VERSION", "EnergyPlusError", "EnergyPlusPlant", "EnergyPlusWarning", "Idf", "IdfObject", "Mapping",
         "energyplus_available", "load_mapping", "prepare_model", "upgrade_file", "upgrade_idf",
     ],
     "jbc.models": [
@@ -45,7 +45,8 @@ PUBLIC = {
         "COMFORT_BAND_C", "ControlKPIs", "ForecastErrors", "WINDOWS", "control_kpis", "control_kpis_from_arrays",
         "evaluate_models", "forecast_errors", "forecast_windows", "format_comparison_table",
         "format_forecast_table", "format_kpi_table", "format_monthly_summary", "format_table", "monthly_summary",
-        "plot_closed_loop", "plot_comparison", "plot_error_distributions", "plot_weather", "smrae",
+        "plot_closed_loop", "plot_comparison", "plot_controller_comparison", "plot_error_distributions",
+        "plot_weather", "smrae", "with_kpi_legend",
     ],
 }
 

@@ -3,12 +3,12 @@
 This file only re-exports (`kpi`, `forecast`, `plant_comparison`, `figures`, `tables`, `weather_report`).
 """
 
-from jbc.eval.figures import plot_closed_loop
+from jbc.eval.figures import plot_closed_loop, plot_controller_comparison
 from jbc.eval.forecast import (WINDOWS, ForecastErrors, evaluate_models, forecast_errors, forecast_windows,
                                format_forecast_table, plot_error_distributions, smrae)
 from jbc.eval.kpi import COMFORT_BAND_C, ControlKPIs, control_kpis, control_kpis_from_arrays, format_kpi_table
 from jbc.eval.plant_comparison import format_comparison_table, plot_comparison
-from jbc.eval.tables import format_table
+from jbc.eval.tables import format_table, with_kpi_legend
 from jbc.eval.weather_report import format_monthly_summary, monthly_summary, plot_weather
 
 __all__ = [
@@ -28,8 +28,10 @@ __all__ = [
     "format_table",
     "monthly_summary",
     "plot_closed_loop",
+    "plot_controller_comparison",
     "plot_comparison",
     "plot_error_distributions",
     "plot_weather",
     "smrae",
+    "with_kpi_legend",
 ]

@@ -5,7 +5,6 @@ The runs come from `jbc.experiments.plant_comparison.compare_plants`.
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from jbc.eval.tables import format_table
@@ -23,33 +22,84 @@ def format_comparison_table(rows: dict, *, title: str = "") -> str:
     return format_table(header, body, digits=[0] + [2] * 8 + [0, 1, 0, 1, 2], title=title)
 
 
-def plot_comparison(jax_traj, ep_traj, path, *, title: str = "") -> None:
-    """Both plants on one figure: zone temperatures (apartment 1 and 4), supply temperature, thermal power."""
-    from jbc.eval.figures import pyplot
+def _period(n_steps: int, step_s: float) -> tuple[int, str]:
+    """Samples per group and its name: days when the run has at least 4 of them, else hours."""
+    per_day = max(1, int(round(86400 / step_s)))
+    if n_steps >= 4 * per_day:
+        return per_day, "daily"
+    return max(1, int(round(3600 / step_s))), "hourly"
 
+
+def plot_comparison(jax_traj, ep_traj, path, *, title: str = "", names: tuple[str, str] = ("JAX", "EnergyPlus")):
+    """Both plants under the same controls, on one figure that shows where they differ.
+
+    Rows: the zone air temperature (mean of the 8 zones) of each plant with
+    the comfort band; the error ``JAX - EnergyPlus`` per zone (the legend
+    gives each zone's MAE); the heat-pump supply water of each plant with
+    its setpoint; the thermal systems' electric power of each plant. Each
+    plant's line is its daily mean (hourly for runs under 4 days) and its
+    shading the range of the samples within the day (hour), so two fast
+    traces never overlap into one unreadable band.
+
+    Args:
+      jax_traj, ep_traj: 15-minute trajectories of the same blocks (the
+        candidate, dashed, and the reference).
+      names: how the two plants are named in the legends.
+
+    Returns:
+      the ``Figure`` (closed).
+    """
+    from jbc.eval.figures import aggregate, channel_label, comfort_band, pyplot
+
+    if jax_traj.n_steps != ep_traj.n_steps:
+        raise ValueError(f"plot_comparison: {jax_traj.n_steps} blocks against {ep_traj.n_steps}")
     plt = pyplot()
-
+    per, period = _period(jax_traj.n_steps, jax_traj.step_s)
     t = jax_traj.datetimes()
-    fig, ax = plt.subplots(4, 1, figsize=(12, 10), sharex=True)
-    for a, zones in zip(ax[:2], ((1, 2), (7, 8))):
-        for j, color in zip(zones, ("C0", "C1")):
-            a.plot(t, np.asarray(ep_traj[f"t_zone_{j}"]), color=color, lw=0.8, label=f"zone {j} EnergyPlus")
-            a.plot(t, np.asarray(jax_traj[f"t_zone_{j}"]), color=color, lw=0.8, ls="--", label=f"zone {j} JAX")
-        a.plot(t, np.asarray(jax_traj[f"sp_zone_{(zones[0] + 1) // 2}"]), color="k", lw=0.6, label="setpoint")
-        a.set_ylabel("degC")
-        a.legend(loc="upper right", fontsize=7, ncol=5)
-    ax[2].plot(t, np.asarray(ep_traj["t_supply"]), lw=0.6, label="supply EnergyPlus")
-    ax[2].plot(t, np.asarray(jax_traj["t_supply"]), lw=0.6, ls="--", label="supply JAX")
-    ax[2].plot(t, np.asarray(jax_traj["sp_hp"]), color="k", lw=0.6, label="sp_hp")
-    ax[2].set_ylabel("degC")
-    ax[2].legend(loc="upper right", fontsize=7, ncol=3)
-    hourly = lambda x: np.convolve(np.asarray(x), np.ones(4) / 4, mode="same")  # noqa: E731
-    ax[3].plot(t, hourly(ep_traj["p_th"]), lw=0.8, label="p_th EnergyPlus (hourly mean)")
-    ax[3].plot(t, hourly(jax_traj["p_th"]), lw=0.8, ls="--", label="p_th JAX (hourly mean)")
-    ax[3].set_ylabel("kW")
-    ax[3].legend(loc="upper right", fontsize=7, ncol=2)
+    cand, ref = names
+    zones = [f"t_zone_{j}" for j in range(1, 9)]
+    fig, ax = plt.subplots(4, 1, figsize=(12, 12), sharex=True, constrained_layout=True)
+
+    def two_plants(a, x_jax, x_ep, what, unit):
+        for x, name, color, ls in ((x_ep, ref, "tab:blue", "-"), (x_jax, cand, "tab:orange", "--")):
+            tg, mean, lo, hi = aggregate(t, x, per)
+            a.fill_between(tg, lo, hi, color=color, alpha=0.2, lw=0, step="mid", label=f"{name}: {period} min-max")
+            a.plot(tg, mean, color=color, ls=ls, lw=1.2, drawstyle="steps-mid",
+                   label=f"{name}: {what}, {period} mean ({unit})")
+
+    zj = np.stack([np.asarray(jax_traj[z]) for z in zones], axis=1)
+    ze = np.stack([np.asarray(ep_traj[z]) for z in zones], axis=1)
+    two_plants(ax[0], zj.mean(axis=1), ze.mean(axis=1), "zone air, mean of the 8 zones", "degC")
+    lims = ax[0].get_ylim()  # fit the plants, not the band: it shows where it overlaps them
+    comfort_band(ax[0])
+    ax[0].set_ylim(*lims)
+    ax[0].set_ylabel("zone air (degC)")
+
+    err = zj - ze
+    tg, mean, _, _ = aggregate(t, err, per)
+    for j in range(8):
+        ax[1].plot(tg, mean[:, j], color=f"C{j}", lw=1.0, drawstyle="steps-mid",
+                   label=f"zone {j + 1} (MAE {np.mean(np.abs(err[:, j])):.2f} K)")
+    ax[1].axhline(0.0, color="k", lw=0.6)
+    ax[1].set_ylabel(f"{cand} - {ref} (K)")
+    ax[1].set_title(f"zone air error {cand} - {ref}, {period} mean per zone", fontsize=9)
+
+    if "t_supply" in jax_traj and "t_supply" in ep_traj:
+        two_plants(ax[2], np.asarray(jax_traj["t_supply"]), np.asarray(ep_traj["t_supply"]),
+                   channel_label("t_supply", unit=""), "degC")
+    tg, sp, _, _ = aggregate(t, np.asarray(jax_traj["sp_hp"]), per)
+    ax[2].plot(tg, sp, color="k", lw=0.8, ls=":", drawstyle="steps-mid",
+               label=channel_label("sp_hp", suffix=f", {period} mean"))
+    ax[2].set_ylabel("water (degC)")
+
+    two_plants(ax[3], np.asarray(jax_traj["p_th"]), np.asarray(ep_traj["p_th"]), channel_label("p_th", unit=""),
+               "kW")
+    ax[3].set_ylabel("power (kW)")
+    for a, ncol in zip(ax, (3, 4, 3, 2)):
+        a.grid(alpha=0.3)
+        a.legend(loc="best", fontsize=7, ncol=ncol)
     ax[0].set_title(title)
-    fig.autofmt_xdate()
-    fig.tight_layout()
+    ax[-1].tick_params(axis="x", labelrotation=30)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    return fig

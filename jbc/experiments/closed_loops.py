@@ -2,10 +2,14 @@
 
 `run_controllers` is what ``jbc simulate`` does: each controller over the
 same period of the same weather on the same plant, each trajectory written
-as HDF5 with its KPIs, a figure per controller, and the KPI table (paper
-Table 2 columns plus energy totals) as Markdown. Runs on a resumable plant
-checkpoint to ``<out>/<name>.checkpoint.h5`` and resume from it when
-started again; the checkpoint is removed once the run is written.
+as HDF5 with its KPIs, a figure per controller, the KPI table (paper
+Table 2 columns plus energy totals, each row with the admissible set its
+actions were projected onto) with its legend as Markdown, and, when more
+than one controller ran, the controllers compared in one figure (grid
+exchange against comfort violation, as the paper's control results).
+Runs on a resumable plant checkpoint to ``<out>/<name>.checkpoint.h5``
+and resume from it when started again; the checkpoint is removed once the
+run is written.
 """
 
 from __future__ import annotations
@@ -18,8 +22,9 @@ from pathlib import Path
 from jbc import calendar
 from jbc.control.protocol import Controller
 from jbc.control.runner import ClosedLoopResult, run_closed_loop
-from jbc.eval.figures import plot_closed_loop
+from jbc.eval.figures import plot_closed_loop, plot_controller_comparison
 from jbc.eval.kpi import ControlKPIs, control_kpis, format_kpi_table, kpis_as_dict
+from jbc.eval.tables import ADMISSIBLE_COLUMN, admissible_label, with_kpi_legend
 from jbc.sims.interface import CONTROL_STEP_S, Plant
 from jbc.sims.plant.jax_plant import as_weather
 
@@ -33,12 +38,15 @@ class ControllerRuns:
     Attributes:
       kpis: `jbc.eval.kpi.ControlKPIs` by controller name (``"RB 20"``).
       results: `jbc.control.runner.ClosedLoopResult` by controller name.
-      table: the Markdown KPI table (also in ``<out>/kpis.md``).
+      table: the Markdown KPI table and its legend (also in ``<out>/kpis.md``).
+      comparison: ``<out>/controllers.png``, the controllers compared
+        (`jbc.eval.figures.plot_controller_comparison`), when more than one ran; else ``None``.
     """
 
     kpis: dict[str, ControlKPIs]
     results: dict[str, ClosedLoopResult]
     table: str
+    comparison: Path | None = None
 
 
 def days_to_blocks(name: str, days: float) -> int:
@@ -60,7 +68,8 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
       start: first recorded day (local standard time).
       days, warmup_days: recorded days, and closed-loop days before ``start``
         (whole days on EnergyPlus).
-      out: output folder: ``<name>.h5``, ``<name>.png``, ``kpis.md``.
+      out: output folder: ``<name>.h5``, ``<name>.png``, ``kpis.md`` and,
+        with more than one controller, ``controllers.png``.
       weather_label: how the weather is named in titles and files' attributes.
       progress: progress bars.
     """
@@ -72,14 +81,16 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
     label = weather_label or (Path(weather).name if not hasattr(weather, "location") else "weather")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    kpis, results, extra = {}, {}, {}
+    kpis, results, extra, sets = {}, {}, {}, {}
     for name, controller in controllers.items():
         ckpt = out / f"{name}.checkpoint.h5" if plant.resumable else None
         res = run_closed_loop(controller, plant, weather, start=start, n_blocks=n_blocks, warmup_blocks=warm,
                               checkpoint=ckpt, progress=progress)
         k = control_kpis(res.trajectory)
         kpis[controller.name], results[controller.name] = k, res
-        extra[controller.name] = {"projected": res.n_projected}
+        sets[controller.name] = res.admissible  # the controller's own (rule-based: ranges only) or the default
+        extra[controller.name] = {"projected": res.n_projected,
+                                  ADMISSIBLE_COLUMN: admissible_label(sets[controller.name])}
         res.trajectory.to_hdf5(out / f"{name}.h5", attrs={"controller": controller.name, "weather": label,
                                                           "kpis": json.dumps(kpis_as_dict(k)), **plant.metadata()})
         plot_closed_loop(res.trajectory, out / f"{name}.png", title=f"{controller.name} - {plant.name} - {label}")
@@ -87,7 +98,12 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
             ckpt.unlink(missing_ok=True)
     first = calendar.to_datetime64(float(next(iter(results.values())).trajectory.start_s) - CONTROL_STEP_S,
                                    w.location.utc_offset_h)
-    table = format_kpi_table(kpis, extra=extra, title=f"Closed loop on the {plant.name}: {label}, {days:g} days "
-                                                      f"from {first} (local standard time)")
+    period = f"{label}, {days:g} days from {first} (local standard time)"
+    table = with_kpi_legend(format_kpi_table(kpis, extra=extra, title=f"Closed loop on the {plant.name}: {period}"),
+                            admissible=sets)
     (out / "kpis.md").write_text(table + "\n")
-    return ControllerRuns(kpis, results, table)
+    comparison = None
+    if len(kpis) > 1:
+        comparison = out / "controllers.png"
+        plot_controller_comparison(kpis, comparison, title=f"Controllers on the {plant.name}: {period}")
+    return ControllerRuns(kpis, results, table, comparison)

@@ -94,5 +94,6 @@ def compare_plants(reference: Plant, candidate: Plant, weather, *, start: str = 
             cand_traj.to_hdf5(out / f"{name}_{cand_name}.h5", attrs={**attrs, "plant": cand_name})
             ref_traj.to_hdf5(out / f"{name}_{ref_name}.h5", attrs={**attrs, "plant": ref_name})
             plot_comparison(cand_traj, ref_traj, out / f"{name}.png",
-                            title=f"{name}: {candidate.name} (dashed) and {reference.name}, {days} days from {start}")
+                            title=f"{name}: {candidate.name} and {reference.name}, {days} days from {start}",
+                            names=(candidate.name, reference.name))
     return errors, runs

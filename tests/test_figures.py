@@ -1,0 +1,152 @@
+"""Figures: written as PNGs, legends readable (comfort band, words and units), the controllers compared.
+
+Trajectories and KPIs are built by hand (no simulation); matplotlib runs on
+its Agg backend (`jbc.eval.figures.pyplot`).
+"""
+
+from __future__ import annotations
+
+import re
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jbc.control.runner import ClosedLoopResult
+from jbc.eval.figures import channel_label, plot_closed_loop, plot_controller_comparison
+from jbc.eval.kpi import COMFORT_BAND_C, control_kpis, control_kpis_from_arrays
+from jbc.eval.plant_comparison import plot_comparison
+from jbc.experiments import closed_loops
+from jbc.signals import Trajectory
+from tests.helpers import assert_allclose, const_weather
+
+RAW_NAME = re.compile(r"\b(t_zone_\d|sp_zone_\d|sp_tank_\d|sp_hp|t_out|t_supply|p_el|p_th|p_pv|p_other|ghi)\b")
+BAND = f"comfort band {COMFORT_BAND_C[0]:g}-{COMFORT_BAND_C[1]:g} degC"
+
+
+def run_trajectory(days: float = 2.0, *, offset_zone: int | None = None, offset_k: float = 0.0,
+                   start_s: float = 1485907200.0) -> Trajectory:
+    """A 15-minute run with every channel the figures draw (smooth daily cycles; ``offset_k`` on one zone)."""
+    n = int(days * 96)
+    h = np.arange(n) / 4.0
+    day = np.sin(2 * np.pi * h / 24.0)
+    cols = {f"t_zone_{j}": 21.0 + 1.5 * day + 0.1 * j for j in range(1, 9)}
+    if offset_zone is not None:
+        cols[f"t_zone_{offset_zone}"] = cols[f"t_zone_{offset_zone}"] + offset_k
+    cols |= {f"sp_zone_{i}": np.full(n, 20.0) for i in range(1, 5)}
+    cols |= {"sp_hp": 50.0 - 2.0 * day, "t_supply": 49.0 - 2.0 * day, "t_out": 10.0 + 4.0 * day,
+             "p_th": 4.0 + day, "p_pv": np.maximum(3.0 * day, 0.0), "p_other": np.full(n, 0.5)}
+    cols["p_el"] = cols["p_th"] + cols["p_other"]
+    return Trajectory.from_columns(cols, start_s=start_s, step_s=900.0, utc_offset_h=1.0, units={"t_supply": "degC"})
+
+
+def legend_texts(fig) -> list[str]:
+    return [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+
+
+def assert_readable(texts: list[str]) -> None:
+    raw = [t for t in texts if RAW_NAME.search(t)]
+    assert not raw, f"raw channel names in the legend: {raw}"
+    unitless = [t for t in texts if not re.search(r"\((degC|kW|K)\)|degC|K\)", t) and "min-max" not in t]
+    assert not unitless, f"legend entries without a unit: {unitless}"
+
+
+def test_channel_label_words_and_units():
+    assert channel_label("t_zone_1") == "zone 1 air (degC)"
+    assert channel_label("p_th", suffix=", hourly mean") == "thermal systems' electric power, hourly mean (kW)"
+    assert channel_label("t_supply", "degC") == "heat-pump supply water (degC)"
+    assert channel_label("mystery", "W") == "mystery (W)"
+
+
+def test_closed_loop_figure_legend(tmp_path):
+    path = tmp_path / "run.png"
+    fig = plot_closed_loop(run_trajectory(), path, title="RB 20")
+    assert path.stat().st_size > 10_000
+    texts = legend_texts(fig)
+    assert BAND in texts
+    assert {"heat-pump supply setpoint (degC)", "heat-pump supply water (degC)", "outdoor air (degC)",
+            "building electric demand, hourly mean (kW)", "PV production, hourly mean (kW)"} <= set(texts)
+    assert_readable(texts)
+
+
+@pytest.mark.parametrize("days, period", [(5, "daily"), (2, "hourly")])
+def test_plant_comparison_shows_the_error_per_zone(tmp_path, days, period):
+    ref = run_trajectory(days)
+    cand = run_trajectory(days, offset_zone=3, offset_k=0.5)
+    path = tmp_path / "cmp.png"
+    fig = plot_comparison(cand, ref, path, title="test")
+    assert path.stat().st_size > 10_000
+    texts = legend_texts(fig)
+    assert BAND in texts
+    assert_readable(texts)
+    err_ax = fig.axes[1]
+    lines = {ln.get_label(): ln for ln in err_ax.get_lines() if ln.get_label().startswith("zone ")}
+    assert sorted(lines) == sorted(f"zone {j} (MAE {0.5 if j == 3 else 0.0:.2f} K)" for j in range(1, 9))
+    n_groups = days if period == "daily" else days * 24
+    assert_allclose(lines["zone 3 (MAE 0.50 K)"].get_ydata(), np.full(n_groups, 0.5))
+    assert_allclose(lines["zone 1 (MAE 0.00 K)"].get_ydata(), np.zeros(n_groups))
+    assert period in err_ax.get_title()
+
+
+def kpis_of(p_el: float, t_low: float):
+    """KPIs of a 4-block run: constant demand, no PV, one zone at ``t_low`` in one block."""
+    t = np.full((4, 8), 21.0)
+    t[0, 0] = t_low
+    z = jnp.zeros(4)
+    return control_kpis_from_arrays(jnp.asarray(t), z + p_el, z, z + p_el - 0.5)
+
+
+def test_controller_comparison_one_labelled_point_each(tmp_path):
+    kpis = {"RB 19": kpis_of(4.8, 18.0), "RB 20": kpis_of(5.4, 21.0), "LSS-NL1": kpis_of(3.6, 18.5)}
+    path = tmp_path / "controllers.png"
+    fig = plot_controller_comparison(kpis, path)
+    assert path.stat().st_size > 10_000
+    ax = fig.axes[0]
+    points = np.concatenate([c.get_offsets() for c in ax.collections])
+    assert len(points) == 3
+    labels = {a.get_text(): a.xy for a in ax.texts}
+    assert set(labels) == set(kpis)
+    for name, k in kpis.items():  # x: comfort violation C (K), y: grid exchange P (kW)
+        assert_allclose(labels[name], [float(k.comfort_violation_k), float(k.grid_exchange_kw)])
+    assert "comfort violation" in ax.get_xlabel() and "grid exchange" in ax.get_ylabel()
+    assert set(legend_texts(fig)) == {"RB", "LSS-NL"}
+    with pytest.raises(ValueError, match="at least one"):
+        plot_controller_comparison({}, tmp_path / "none.png")
+
+
+class _FakePlant:
+    """Enough of a `Plant` for `run_controllers` once `run_closed_loop` is replaced."""
+
+    name = "test plant"
+    resumable = False
+
+    def metadata(self):
+        return {"plant": "test"}
+
+
+class _Named:
+    def __init__(self, name):
+        self.name = name
+
+
+@pytest.mark.parametrize("names", [("RB 19", "RB 20"), ("RB 20",)])
+def test_run_controllers_writes_the_comparison_and_the_legend(tmp_path, monkeypatch, names):
+    w = const_weather(days=3, start="2017-01-10")
+
+    def fake_run(controller, plant, weather, **kwargs):
+        traj = run_trajectory(1.0, start_s=float(w.start_s) + 900.0)
+        return ClosedLoopResult(traj, 0, 0, None, None, 0.0)
+
+    monkeypatch.setattr(closed_loops, "run_closed_loop", fake_run)
+    out = tmp_path / "run"
+    runs = closed_loops.run_controllers({n.replace(" ", "").lower(): _Named(n) for n in names}, _FakePlant(), w,
+                                        start="01-10", days=1, warmup_days=0, out=out)
+    assert (out / "controllers.png").exists() == (len(names) > 1)
+    assert runs.comparison == ((out / "controllers.png") if len(names) > 1 else None)
+    text = (out / "kpis.md").read_text()
+    assert text.strip() == runs.table.strip()
+    assert "Columns:" in text and "- admissible set:" in text and "- projected:" in text
+    rows = [line for line in text.splitlines() if line.startswith("| RB")]
+    assert len(rows) == len(names) and all(" ranges + tank rule (5 K) | " in r for r in rows)
+    assert "- ranges + tank rule (5 K): each setpoint clipped to its range" in text
+    assert_allclose(runs.kpis[names[0]].grid_exchange_kw, control_kpis(run_trajectory(1.0)).grid_exchange_kw)

@@ -29,6 +29,7 @@ from jbc.control.rule_based import RULE_BASED
 from jbc.control.runner import run_closed_loop
 from jbc.eval.figures import plot_closed_loop
 from jbc.eval.kpi import control_kpis, format_kpi_table, kpis_as_dict
+from jbc.eval.tables import with_kpi_legend
 from jbc.sims.plant import JaxPlant
 from jbc.sims.weather import synthetic_weather
 
@@ -72,9 +73,9 @@ def main(argv=None) -> dict:
           f"from {args.start}, after {args.warmup_days:g} warm-up days; synthetic Barcelona weather, seed {args.seed}")
     print(f"recorded blocks end {first} .. {last} (local standard time); "
           f"run time {wall:.1f} s (compilation included)")
-    print(format_kpi_table({controller.name: kpis}, extra={controller.name: {"projected": result.n_projected}}))
-    print(f"{result.n_projected} of {n_blocks} actions were projected onto the admissible set: the tanks' 40 degC "
-          f"exceeds sp_hp - 5 whenever the curve asks for less than 45 degC (above 13.3 degC outdoors)")
+    table = format_kpi_table({controller.name: kpis}, extra={controller.name: {"projected": result.n_projected}})
+    # the paper's rule-based actions are applied unchanged (ranges only): projected counts only out-of-range setpoints
+    print(with_kpi_legend(table, admissible=result.admissible))
 
     figure = out / f"{args.controller}.png"
     plot_closed_loop(traj, figure, title=f"{controller.name} on the {plant.name}, synthetic Barcelona, "

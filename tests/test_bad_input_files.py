@@ -438,3 +438,16 @@ def test_checkpoint_of_version_2_still_resumes(loop, tmp_path):
         f["carry/0"][0] = np.inf
     with pytest.raises(ValueError, match="array 'carry/0' holds NaN or inf"):
         again(old)
+
+
+def test_predictor_refuses_inputs_of_the_wrong_width_under_jit():
+    model = _model()
+    past, u = jnp.zeros((10, N_U + N_Y + 1)), jnp.zeros((4, N_U))
+    state = jax.jit(model.init_state)(past)
+    assert jax.jit(model.predict)(state, u)[0].shape == (4, N_Y)
+    with pytest.raises(ValueError, match=r"LssNl.predict: u_future: expected shape \[n, 12\].*got \[4, 1\]"):
+        jax.jit(model.predict)(state, u[:, :1])  # would broadcast into a plausible forecast
+    with pytest.raises(ValueError, match=r"LssNl.init_state: past: expected shape \[n, 21\]"):
+        jax.jit(model.init_state)(past[:, :20])
+    with pytest.raises(ValueError, match=r"LssNl.predict: state: expected shape \[3\]"):
+        model.predict(jnp.zeros(4), u)

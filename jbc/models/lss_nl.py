@@ -87,16 +87,35 @@ class LssNl(Struct):
                              "unstable and its forecasts diverge (fit_lss_nl returns stable models only)")
 
     def init_state(self, past: jax.Array) -> jax.Array:
-        """State ``[order]`` after the observed ``past [n, 21]`` (u, y, p_th columns)."""
+        """State ``[order]`` after the observed ``past [n, 21]`` (u, y, p_th columns).
+
+        Shapes are checked always (under ``jit`` at trace time): a wrong
+        column count would otherwise broadcast into a plausible forecast.
+        """
+        _check_shape("init_state", "past", past, N_U + N_Y + 1)
         u = self.u_scaler.transform(past[:, :N_U])
         y = self.y_scaler.transform(past[:, N_U:N_U + N_Y])
         return filter_state(self.linear, u, y)
 
     def predict(self, state: jax.Array, u_future: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """Zone temperatures ``[H, 8]`` (degC) and ``p_th`` ``[H, 1]`` (kW) over ``u_future [H, 12]``."""
+        """Zone temperatures ``[H, 8]`` (degC) and ``p_th`` ``[H, 1]`` (kW) over ``u_future [H, 12]``.
+
+        Shapes checked as in `init_state`.
+        """
+        _check_shape("predict", "u_future", u_future, N_U)
+        order = np.shape(self.linear.A)[-1]
+        if tuple(jnp.shape(state)) != (order,):
+            raise ValueError(f"LssNl.predict: state: expected shape [{order}], got {list(jnp.shape(state))}")
         y = self.y_scaler.inverse(simulate(self.linear, state, self.u_scaler.transform(u_future)))
         z = kr.predict(self.ridge, jnp.concatenate([u_future, y], axis=-1))
         return y, z
+
+
+def _check_shape(method: str, name: str, x, columns: int) -> None:
+    shape = tuple(jnp.shape(x))
+    if len(shape) != 2 or shape[1] != columns:
+        raise ValueError(f"LssNl.{method}: {name}: expected shape [n, {columns}] (jbc.models.protocol.MODEL_CHANNELS "
+                         f"order), got {list(shape)}")
 
 
 def spectral_radius(A) -> np.ndarray:

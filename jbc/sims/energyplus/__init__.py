@@ -1,4 +1,5 @@
-"""EnergyPlus as a second plant of jbc (optional extra: ``pip install "jbc[energyplus]"``).
+"""EnergyPlus as a second plant of jbc (optional extra: ``pip install ".[energyplus]"``
+in a checkout, ``pip install "jbc[energyplus]"`` otherwise).
 
 `idf` reads and writes IDF text, `upgrade` turns the published EnergyPlus
 9.5 model into 25.2 input, `mapping` says which schedules and variables

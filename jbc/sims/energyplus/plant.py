@@ -124,7 +124,8 @@ def energyplus_available() -> bool:
 
 def _require_energyplus() -> None:
     if not energyplus_available():
-        raise ImportError('the EnergyPlus plant needs EnergyPlus 25.2: pip install "jbc[energyplus]"')
+        raise ImportError('the EnergyPlus plant needs EnergyPlus 25.2: pip install ".[energyplus]" in a jbc checkout, '
+                          'pip install "jbc[energyplus]" otherwise')
 
 
 def prepare_model(model: _idf.Idf, *, start_month: int, start_day: int, end_month: int, end_day: int,

@@ -106,8 +106,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "at times, so C has a gradient)")
     p.add_argument("--switch-width", type=float, default=0.2,
                    help="PlantParams.switch_width_k, K (default 0.2; > 0 for a differentiable plant)")
-    p.add_argument("--rho", type=float, default=1.0,
-                   help="weight of the comfort violation in J = P + rho C, kW/K (default 1)")
+    p.add_argument("--rho", type=float, default=5.0,
+                   help="weight of the comfort violation in J = P + rho C, kW/K (default 5: with comfort weighted "
+                        "lightly, the jumps of P where a tank switch moves can outweigh an Adam step's gain)")
     p.add_argument("--steps", type=int, default=3, help="optax.adam steps (default 3)")
     p.add_argument("--lr", type=float, default=0.5,
                    help="Adam learning rate in the parameters' units (1 K, 0.1 K/K; default 0.5)")

@@ -29,6 +29,7 @@ __all__ = [
     "SAFE_ACTION",
     "TANK_HP_MARGIN_K",
     "TANK_INDICES",
+    "TANK_SLICE",
     "UPPER",
     "check_controls",
 ]
@@ -41,6 +42,10 @@ UPPER = np.array([signals.CHANNELS[c].high for c in signals.CONTROLS])
 #: Positions of ``sp_tank_1..4`` and ``sp_hp`` in the control vector.
 TANK_INDICES = np.array([signals.CONTROLS.index(f"sp_tank_{k}") for k in range(1, 5)])
 HP_INDEX = signals.CONTROLS.index("sp_hp")
+#: The same positions as a slice, for indexing JAX arrays (an index array keeps the int width of the
+#: moment it became a JAX constant, which breaks a process that turns float64 off after using it).
+TANK_SLICE = slice(int(TANK_INDICES[0]), int(TANK_INDICES[-1]) + 1)
+assert np.array_equal(np.arange(len(signals.CONTROLS))[TANK_SLICE], TANK_INDICES)
 #: The action a runner applies before a controller has an observation, when it
 #: raises or returns something unusable, and for non-finite controls: zones 20,
 #: tanks 40, supply 50 degC (admissible).
@@ -89,7 +94,7 @@ class AdmissibleSet(Struct):
         u = jnp.clip(u_c, jnp.asarray(LOWER, u_c.dtype), jnp.asarray(UPPER, u_c.dtype))
         if self.tank_hp_margin_k is not None:
             cap = u[..., HP_INDEX:HP_INDEX + 1] - self.tank_hp_margin_k
-            u = u.at[..., TANK_INDICES].set(jnp.minimum(u[..., TANK_INDICES], cap))
+            u = u.at[..., TANK_SLICE].set(jnp.minimum(u[..., TANK_SLICE], cap))
         moved = jnp.any(jnp.abs(u - u_c) > 1e-9, axis=-1) | jnp.any(~jnp.isfinite(u_c), axis=-1)
         u = jnp.where(jnp.isfinite(u), u, jnp.asarray(SAFE_ACTION, u.dtype))
         return u, moved
@@ -100,7 +105,7 @@ class AdmissibleSet(Struct):
         ok = jnp.all(jnp.isfinite(u) & (u >= jnp.asarray(LOWER, u.dtype) - tol)
                      & (u <= jnp.asarray(UPPER, u.dtype) + tol), axis=-1)
         if self.tank_hp_margin_k is not None:
-            gap = u[..., HP_INDEX:HP_INDEX + 1] - self.tank_hp_margin_k - u[..., TANK_INDICES]
+            gap = u[..., HP_INDEX:HP_INDEX + 1] - self.tank_hp_margin_k - u[..., TANK_SLICE]
             ok = ok & jnp.all(gap >= -tol, axis=-1)
         return ok
 

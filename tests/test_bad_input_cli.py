@@ -212,7 +212,7 @@ def test_library_warnings_are_one_line_each(tmp_path, capsys, monkeypatch):
     def run_controllers(*args, **kwargs):
         warnings.warn("the EPW file's time zone (UTC+2)\ndiffers from its longitude", site_warning)
         warnings.warn("second", UserWarning)
-        return types.SimpleNamespace(table="| table |")
+        return types.SimpleNamespace(table="| table |", comparison=None)
 
     monkeypatch.setattr(cli, "_simulation_weather", lambda args: (None, "no weather"))
     monkeypatch.setattr("jbc.experiments.closed_loops.run_controllers", run_controllers)

@@ -231,12 +231,12 @@ def test_jittable_controller_of_the_wrong_shape_is_warned_at_trace_time_and_reco
 # -- the rule-based controllers as the paper defines them -------------------------------------------
 
 def test_rule_based_controllers_are_applied_unchanged_by_default(weather):
-    warm = synthetic_weather("barcelona", seed=0).between("05-01", "05-02")  # a mild day: the curve sits at 40
-    res = run(RB20, warm, start="05-01 12:00")
+    warm = weather.replace(t_out=weather.t_out + 15.0)  # above 13.3 degC the curve asks for less than 45 degC
+    res = run(RB20, warm)
     assert res.admissible == AdmissibleSet(tank_hp_margin_k=None) and res.n_projected == 0
     u = np.asarray(res.trajectory.array(signals.CONTROLS))
     assert (u[:, 4:8] > u[:, 8:9] - 5).any()  # the paper's actions, tank rule not applied
-    projected = run(RB20, warm, start="05-01 12:00", admissible=AdmissibleSet())
+    projected = run(RB20, warm, admissible=AdmissibleSet())
     assert projected.n_projected > 0 and projected.admissible == AdmissibleSet()
     with pytest.raises(ValueError, match="admissible: expected a jbc.constraints.AdmissibleSet"):
         run(RB20, warm, admissible="ranges")

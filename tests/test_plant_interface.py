@@ -141,7 +141,7 @@ def test_validation_messages(params, drivers):
     hot[2, 8] = 60.0  # plants take any setpoints within the ranges (jbc.constraints), no others
     with pytest.raises(ValueError, match=r"simulate: u_c: sp_hp at index 2 is 60.0; expected \[40.0, 55.0\]"):
         plant.simulate(params, s0, hot, drivers)
-    with pytest.raises(ValueError, match="expected 5 steps"):
+    with pytest.raises(ValueError, match=r"drivers.t_out: expected shape \[5\], got \[4\]"):
         plant.advance(params, s0, RB20, drivers.isel(0, 4))
     with pytest.raises(ValueError, match="wind"):
         plant.make_drivers(params, const_weather(days=1, wind=None))

@@ -36,7 +36,13 @@ def test_readme_has_blocks():
     assert len(BLOCKS) >= 4
 
 
-@pytest.mark.parametrize("block", BLOCKS, ids=[f"{i}-{_name(b)}" for i, b in enumerate(BLOCKS)])
+def _param(i: int, block: str):
+    # the EnergyPlus block runs EnergyPlus for minutes; tests/test_energyplus_plant.py runs the same loop and replay
+    marks = [pytest.mark.slow] if "EnergyPlusPlant" in block else []
+    return pytest.param(block, id=f"{i}-{_name(block)}", marks=marks)
+
+
+@pytest.mark.parametrize("block", [_param(i, b) for i, b in enumerate(BLOCKS)])
 def test_readme_block_runs_alone(block, default_precision, monkeypatch, tmp_path):
     if "../shared" in block and not (ENERGYM / "ESP_Barcelona.081810_IWEC.epw").exists():
         pytest.skip("this README block reads ../shared/energym; absent here")

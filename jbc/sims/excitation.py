@@ -56,7 +56,7 @@ __all__ = [
     "waveform",
 ]
 
-_TANKS = constraints.TANK_INDICES  # NumPy: a jnp constant made at import would keep that moment's int width
+_TANKS = constraints.TANK_SLICE
 _HP = constraints.HP_INDEX
 _N = len(signals.CONTROLS)
 

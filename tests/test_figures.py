@@ -150,3 +150,10 @@ def test_run_controllers_writes_the_comparison_and_the_legend(tmp_path, monkeypa
     assert len(rows) == len(names) and all(" ranges + tank rule (5 K) | " in r for r in rows)
     assert "- ranges + tank rule (5 K): each setpoint clipped to its range" in text
     assert_allclose(runs.kpis[names[0]].grid_exchange_kw, control_kpis(run_trajectory(1.0)).grid_exchange_kw)
+
+
+def test_run_controllers_refuses_two_controllers_of_one_name(tmp_path):
+    w = const_weather(days=3, start="2017-01-10")
+    with pytest.raises(ValueError, match="controllers: two controllers are named RB 20; give each its own name"):
+        closed_loops.run_controllers({"a": _Named("RB 20"), "b": _Named("RB 20")}, _FakePlant(), w, start="01-10",
+                                     days=1, warmup_days=0, out=tmp_path)

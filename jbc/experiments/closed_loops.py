@@ -73,6 +73,10 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
       weather_label: how the weather is named in titles and files' attributes.
       progress: progress bars.
     """
+    names = [c.name for c in controllers.values()]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:  # results and table rows are keyed by controller name: one would replace the other
+        raise ValueError(f"controllers: two controllers are named {', '.join(twice)}; give each its own name")
     n_blocks = days_to_blocks("days", days)
     if n_blocks < 1:
         raise ValueError(f"days: expected a positive number of days (at least one 15-minute block), got {days!r}")

@@ -7,6 +7,18 @@ source), `loads` (IDF schedules), `drivers` (exogenous inputs per step),
 `core` (state, step, advance, simulate), `outputs` (channels),
 `jax_plant` (`JaxPlant`: the plant role of `jbc.sims.interface.Plant`),
 `fidelity` (running like an EnergyPlus trace).
+
+What the entry points check (``ValueError`` naming the field):
+
+- `step`, `advance`, `simulate`, `simulate_chunked`, `JaxPlant.advance`:
+  shapes of the controls and the drivers always, under ``jit`` too (at
+  trace time); setpoint ranges where the controls are concrete. Under
+  ``jit`` a non-finite setpoint makes the block's values and state NaN.
+- `Drivers` (and so `make_drivers`): shapes, finite values and ranges at
+  construction; `make_drivers` also checks its `PlantParams` and weather.
+- `JaxPlant.reset` / `simulate`: the weather's coverage and grid.
+- The closed-loop runner (`jbc.control.runner`) checks every action before
+  the plant sees it (a bad one is recorded as `Status.ERROR`).
 """
 
 from jbc.sims.plant.core import (

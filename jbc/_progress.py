@@ -29,9 +29,14 @@ class Progress:
         self.note(waiting)
 
     def note(self, text: str) -> None:
-        """Show ``text`` after the bar (what is going on now)."""
-        if not self.bar.disable:
-            self.bar.set_postfix_str(text, refresh=True)
+        """Show ``text`` after the bar (what is going on now), with the warm-up's progress while it lasts."""
+        bar = self.bar
+        if bar.disable:
+            return
+        parts = [text] if text else []
+        if bar.n < self._warmup:
+            parts.append(f"{self._warmup_label}: {bar.n}/{self._warmup} {bar.unit}s")
+        bar.set_postfix_str("; ".join(parts), refresh=True)
 
     def update(self, n: int) -> None:
         """``n`` more units done; the first call restarts the clock (it excludes compilation)."""
@@ -45,10 +50,7 @@ class Progress:
             self._timed = True
         else:
             bar.update(n)
-        if bar.n < self._warmup:
-            self.note(f"{self._warmup_label}: {bar.n}/{self._warmup} {bar.unit}s")
-        else:
-            self.note("")
+        self.note("")
 
     def close(self) -> None:
         self.bar.close()

@@ -17,7 +17,7 @@ import pytest
 
 from jbc import signals
 from jbc.constraints import SAFE_ACTION, AdmissibleSet
-from jbc.control.protocol import Status, StepInfo
+from jbc.control.protocol import Status
 from jbc.control.rule_based import RULE_BASED
 from jbc.control.runner import run_closed_loop
 from jbc.eval import forecast

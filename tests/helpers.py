@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from jbc import calendar
+from jbc import calendar, signals
 from jbc.sims.weather import BARCELONA, Weather
 
 # Default tolerances under x64 (STYLE.md); loosen per test only with a reason.
@@ -61,3 +61,34 @@ def unordered_lapack_calls(compiled_hlo: str) -> list[tuple[str, str]]:
                 ancestors[name] |= {o} | ancestors.get(o, set())
     return [(a, b) for a, b in itertools.combinations(heavy, 2)
             if a not in ancestors[b] and b not in ancestors[a]]
+
+
+# The paper's model stands at Tarrasa (316 m), its weather is Barcelona airport's (6 m).
+TARRASA = "Site:Location, Irec_Tarrasa, 41.5715219, 2.0117757, 1.0, 316;"
+
+
+def tiny_idf(site: str = TARRASA, n_schedules: int = 9) -> str:
+    """An EnergyPlus model with no zones, only ``n_schedules`` control schedules: starts in about 2 s."""
+    schedules = "\n".join(f"Schedule:Constant, u{i}, , 20;" for i in range(n_schedules))
+    return f"""
+      Version, 25.2;
+      Timestep, 20;
+      SimulationControl, No, No, No, No, Yes, No, 1;
+      Building, tiny, 0, Suburbs, 0.04, 0.4, FullExterior, 25, 6;
+      GlobalGeometryRules, UpperLeftCorner, Counterclockwise, Relative;
+      {site}
+      RunPeriod, p, 1, 1, , 1, 2, , , Yes, Yes, No, Yes, Yes;
+      {schedules}
+    """
+
+
+TINY_MAPPING = {"format": "jbc.energyplus_mapping", "format_version": 1, "zone_timesteps_per_block": 5,
+                "controls": {c: f"u{i}" for i, c in enumerate(signals.CONTROLS)}, "channels": {}}
+
+
+def tiny_plant(**kw):
+    """An `EnergyPlusPlant` of `tiny_idf` (for tests of the process mechanics, not of the building)."""
+    from jbc.sims.energyplus import EnergyPlusPlant, Idf
+    from jbc.sims.energyplus.mapping import parse_mapping
+
+    return EnergyPlusPlant(Idf.parse(tiny_idf(**kw)), mapping=parse_mapping(TINY_MAPPING), timeout_s=120)

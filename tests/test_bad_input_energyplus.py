@@ -20,7 +20,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jbc import signals
 from jbc.sims.energyplus import (
     EnergyPlusError,
     EnergyPlusPlant,
@@ -36,37 +35,12 @@ from jbc.sims.energyplus.plant import (
     _process_space,
     sweep_stale_run_dirs,
 )
+from tests.helpers import TINY_MAPPING, tiny_idf, tiny_plant
 
 needs_energyplus = pytest.mark.skipif(not energyplus_available(),
-                                      reason='needs EnergyPlus 25.2: pip install "jbc[energyplus]"')
+                                      reason='needs EnergyPlus 25.2: pip install ".[energyplus]"')
 REPO = Path(__file__).resolve().parents[1]
 CHICAGO = "LOCATION,Chicago Ohare Intl Ap,IL,USA,TMY3,725300,41.98,-87.92,-6.0,201.0"
-# The paper's model stands at Tarrasa (316 m), its weather is Barcelona airport's (6 m).
-TARRASA = "Site:Location, Irec_Tarrasa, 41.5715219, 2.0117757, 1.0, 316;"
-
-
-def tiny_idf(site: str = TARRASA, n_schedules: int = 9) -> str:
-    schedules = "\n".join(f"Schedule:Constant, u{i}, , 20;" for i in range(n_schedules))
-    return f"""
-      Version, 25.2;
-      Timestep, 20;
-      SimulationControl, No, No, No, No, Yes, No, 1;
-      Building, tiny, 0, Suburbs, 0.04, 0.4, FullExterior, 25, 6;
-      GlobalGeometryRules, UpperLeftCorner, Counterclockwise, Relative;
-      {site}
-      RunPeriod, p, 1, 1, , 1, 2, , , Yes, Yes, No, Yes, Yes;
-      {schedules}
-    """
-
-
-TINY_MAPPING = {"format": "jbc.energyplus_mapping", "format_version": 1, "zone_timesteps_per_block": 5,
-                "controls": {c: f"u{i}" for i, c in enumerate(signals.CONTROLS)}, "channels": {}}
-
-
-def tiny_plant(**kw) -> EnergyPlusPlant:
-    return EnergyPlusPlant(Idf.parse(tiny_idf(**kw)), mapping=parse_mapping(TINY_MAPPING), timeout_s=120)
-
-
 @pytest.fixture
 def chicago_epw(iwec_epw, tmp_path) -> Path:
     """The Barcelona IWEC data under Chicago O'Hare's LOCATION line."""

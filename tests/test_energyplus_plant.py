@@ -20,7 +20,7 @@ from jbc.sims.energyplus import EnergyPlusError, EnergyPlusPlant, Idf, energyplu
 from jbc.sims.energyplus.mapping import parse_mapping
 from jbc.sims.plant import PLANT_CHANNELS
 from jbc.sims.plant.fidelity import load_trace
-from tests.helpers import assert_allclose
+from tests.helpers import assert_allclose, tiny_plant
 
 pytestmark = pytest.mark.skipif(not energyplus_available(),
                                 reason='needs EnergyPlus 25.2: pip install "jbc[energyplus]"')
@@ -113,9 +113,9 @@ def test_interleaved_runs_do_not_collide(short_run, model_95, iwec_epw, trace):
     assert np.array(rb)[:, IX["t_zone_1"]].mean() > v[:96, IX["t_zone_1"]].mean() + 0.5
 
 
-def test_close_early_releases_everything(model_95, iwec_epw):
-    ep = EnergyPlusPlant(model_95)
-    ep.open_run("02-01", 3, iwec_epw)
+def test_close_early_releases_everything(iwec_epw):
+    ep = tiny_plant()  # the process mechanics only: a model that starts in seconds
+    ep.open_run("02-01", 1, iwec_epw)
     ep.step(RULE_BASED["rb20"].controls(12.0))
     proc, run_dir = ep._proc, ep.run_dir
     ep.close()

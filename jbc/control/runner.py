@@ -39,9 +39,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+
 from jbc import calendar
-from jbc._progress import Progress
 from jbc._hdf5 import atomic_write, open_checked, read_array, write_array
+from jbc._progress import Progress
 from jbc._validation import check_int
 from jbc.constraints import SAFE_ACTION, AdmissibleSet
 from jbc.control.protocol import INFO_CHANNELS, Controller, Forecast, Observation, Status, StepInfo
@@ -291,41 +292,43 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
     bar = Progress(total, f"{getattr(controller, 'name', 'run')} on the {plant.name}", disable=not progress,
                    waiting=f"starting the {plant.name}", warmup=warmup_blocks,
                    warmup_label="closed-loop warm-up, unrecorded")
-    episode = plant.reset(weather, t_run, total, horizon=horizon, u_warmup=u_warmup)
-    carry = initial_carry(controller, episode)
-    b, values_rows, info_rows = 0, [], []
-    ckpt = Path(checkpoint) if checkpoint is not None else None
-    if ckpt is not None:
-        fingerprint = _fingerprint(plant, episode.inputs, controller if use_scan else (), episode.state,
-                                   extra=f"{getattr(controller, 'name', type(controller).__name__)}|{n_blocks}|"
-                                         f"{warmup_blocks}|{checkpoint_every}|{admissible}|{use_scan}|{t_run}")
-        if ckpt.exists():
-            b, carry, v, i, _ = _load_checkpoint(ckpt, fingerprint, carry)
-            values_rows, info_rows = list(v), list(i)
-            bar.bar.update(b)  # resumed: done before, not timed
-    bar.note("compiling" if plant.jittable else "running")
-    advance = _advance_jit if plant.jittable else (lambda p, *args: p.advance(*args))
-    while b < total:
-        n = min(checkpoint_every, total - b)
-        if use_scan:
-            t0 = time.perf_counter()
-            carry, vals, infos = _run_chunk(controller, plant, episode, carry, b, admissible=admissible, n=n,
-                                            types=(type(controller), type(plant)))
-            infos = np.array(infos)
-            # inside the scan nothing can time a step: record the chunk's wall time per block
-            infos[:, INFO_CHANNELS.index("solve_time_s")] = (time.perf_counter() - t0) / n
-            values_rows.extend(np.asarray(vals))
-            info_rows.extend(infos)
-        else:
-            for k in range(b, b + n):
-                carry, (vals, row) = _python_block(controller, plant, admissible, episode, carry, k, advance)
-                values_rows.append(np.asarray(vals))
-                info_rows.append(row)
-        b += n
-        bar.update(n)
+    try:  # the bar is closed however the run ends
+        episode = plant.reset(weather, t_run, total, horizon=horizon, u_warmup=u_warmup)
+        carry = initial_carry(controller, episode)
+        b, values_rows, info_rows = 0, [], []
+        ckpt = Path(checkpoint) if checkpoint is not None else None
         if ckpt is not None:
-            _save_checkpoint(ckpt, fingerprint, b, carry, values_rows, info_rows, complete=b >= total)
-    bar.close()
+            fingerprint = _fingerprint(plant, episode.inputs, controller if use_scan else (), episode.state,
+                                       extra=f"{getattr(controller, 'name', type(controller).__name__)}|{n_blocks}|"
+                                             f"{warmup_blocks}|{checkpoint_every}|{admissible}|{use_scan}|{t_run}")
+            if ckpt.exists():
+                b, carry, v, i, _ = _load_checkpoint(ckpt, fingerprint, carry)
+                values_rows, info_rows = list(v), list(i)
+                bar.bar.update(b)  # resumed: done before, not timed
+        bar.note("compiling" if plant.jittable else "running")
+        advance = _advance_jit if plant.jittable else (lambda p, *args: p.advance(*args))
+        while b < total:
+            n = min(checkpoint_every, total - b)
+            if use_scan:
+                t0 = time.perf_counter()
+                carry, vals, infos = _run_chunk(controller, plant, episode, carry, b, admissible=admissible, n=n,
+                                                types=(type(controller), type(plant)))
+                infos = np.array(infos)
+                # inside the scan nothing can time a step: record the chunk's wall time per block
+                infos[:, INFO_CHANNELS.index("solve_time_s")] = (time.perf_counter() - t0) / n
+                values_rows.extend(np.asarray(vals))
+                info_rows.extend(infos)
+            else:
+                for k in range(b, b + n):
+                    carry, (vals, row) = _python_block(controller, plant, admissible, episode, carry, k, advance)
+                    values_rows.append(np.asarray(vals))
+                    info_rows.append(row)
+            b += n
+            bar.update(n)
+            if ckpt is not None:
+                _save_checkpoint(ckpt, fingerprint, b, carry, values_rows, info_rows, complete=b >= total)
+    finally:
+        bar.close()
     wall = time.perf_counter() - tic
     rec = slice(warmup_blocks, total)
     result = _result(np.asarray(values_rows)[rec], np.asarray(info_rows)[rec], t_start + CONTROL_STEP_S,

@@ -22,7 +22,6 @@ from jbc import __version__, _lock
 #: ``jbc.control.rule_based.RULE_BASED``'s names (tests/test_bad_input_cli.py checks), so ``--help`` needs no JAX.
 CONTROLLERS = ("rb19", "rb19_5", "rb20", "rb21")
 
-_ENERGYPLUS_INSTALL = 'pip install ".[energyplus]" in a jbc checkout, pip install "jbc[energyplus]" otherwise'
 _LOCK_NAME = ".jbc.lock"
 
 
@@ -118,11 +117,11 @@ def _out_file(text: str) -> Path:
 
 def _require_energyplus(asked_by: str = "") -> None:
     """A one-line `_Failure` naming what is missing and how to install it, unless EnergyPlus' Python API imports."""
-    from jbc.sims.energyplus.plant import energyplus_available
+    from jbc.sims.energyplus.plant import INSTALL_HINT, energyplus_available
 
     if not energyplus_available():
         raise _Failure(f"{asked_by}{': ' if asked_by else ''}EnergyPlus 25.2 is not installed (no Python module "
-                       f"pyenergyplus); install it with {_ENERGYPLUS_INSTALL}")
+                       f"pyenergyplus); install it with {INSTALL_HINT}")
 
 
 def _enable_x64() -> None:

@@ -200,7 +200,7 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_compare_plants(args) -> int:
-    from jbc.eval.plant_comparison import format_comparison_table
+    from jbc.eval.plant_comparison import format_comparison_table, format_energy_book
     from jbc.experiments.plant_comparison import compare_plants
     from jbc.sims import plant
     _require_energyplus()
@@ -208,15 +208,17 @@ def _cmd_compare_plants(args) -> int:
 
     sets = tuple(s.strip() for s in args.controls.split(",") if s.strip())
     with EnergyPlusPlant(args.idf, mapping=args.mapping) as ep:
-        errors, _ = compare_plants(ep, plant.JaxPlant(plant.energyplus_params()), args.weather, start=args.start,
-                                   days=args.days, control_sets=sets, seed=args.seed, out=args.out,
-                                   progress=not args.quiet)
+        errors, runs = compare_plants(ep, plant.JaxPlant(plant.energyplus_params()), args.weather, start=args.start,
+                                      days=args.days, control_sets=sets, seed=args.seed, out=args.out,
+                                      progress=not args.quiet)
+    period = f"{Path(args.weather).name}, {args.days:g} days from {args.start}"
     table = format_comparison_table(errors, title=f"JAX plant against EnergyPlus ({Path(args.idf).name}), "
-                                                  f"{Path(args.weather).name}, {args.days:g} days from {args.start}, "
-                                                  f"identical controls")
-    print(table)
-    (Path(args.out) / "comparison.md").write_text(table + "\n")
-    print(f"\nresults: {args.out}/ (trajectories *_jax.h5 and *_energyplus.h5, figures *.png, comparison.md)")
+                                                  f"{period}, identical controls")
+    book = format_energy_book(runs, title=f"Energy books, mean over the run (kW), {period}")
+    print(table + "\n\n" + book)
+    (Path(args.out) / "comparison.md").write_text(table + "\n\n" + book + "\n")
+    print(f"\nresults: {args.out}/ (trajectories *_jax.h5 and *_energyplus.h5, figures *.png with "
+          f"p_th_error_vs_t_out.png, comparison.md)")
     return 0
 
 

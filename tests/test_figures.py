@@ -157,3 +157,46 @@ def test_run_controllers_refuses_two_controllers_of_one_name(tmp_path):
     with pytest.raises(ValueError, match="controllers: two controllers are named RB 20; give each its own name"):
         closed_loops.run_controllers({"a": _Named("RB 20"), "b": _Named("RB 20")}, _FakePlant(), w, start="01-10",
                                      days=1, warmup_days=0, out=tmp_path)
+
+
+def with_columns(traj: Trajectory, cols: dict) -> Trajectory:
+    """``traj`` with ``cols`` added or replaced (units from the registry, kW for the rest)."""
+    merged = {**{c: np.asarray(traj[c]) for c in traj.channels}, **cols}
+    return Trajectory.from_columns(merged, start_s=traj.start_s, step_s=traj.step_s, utc_offset_h=traj.utc_offset_h,
+                                   units={"t_supply": "degC", **{c: "kW" for c in cols if c.startswith(("q_", "p_"))}})
+
+
+def test_daily_error_slope_and_its_figure(tmp_path):
+    # A candidate whose thermal power is off by 0.3 kW per K of daily mean outdoor temperature (and by a
+    # constant 0.5 kW): the slope recovers 0.3; with fewer than 3 days there is none.
+    from jbc.eval.plant_comparison import plot_error_against_outdoor
+    from jbc.sims.plant.fidelity import daily_error_slope
+
+    ref = run_trajectory(days=6)
+    t_day = np.repeat(np.asarray([4.0, 9.0, 6.0, 12.0, 7.0, 10.0]), 96)
+    ref = with_columns(ref, {"t_out": t_day + np.asarray(ref["t_out"]) - 10.0})
+    daily_t = np.asarray(ref["t_out"]).reshape(6, 96).mean(1)
+    err = np.repeat(0.5 + 0.3 * daily_t, 96)
+    cand = with_columns(ref, {"p_th": np.asarray(ref["p_th"]) + err})
+    slope, t, e = daily_error_slope(cand, ref)
+    assert slope == pytest.approx(0.3, abs=1e-9)
+    assert_allclose(t, daily_t, rtol=1e-12)
+    assert np.isnan(daily_error_slope(cand.isel(0, 192), ref.isel(0, 192))[0])
+    path = tmp_path / "slope.png"
+    plot_error_against_outdoor({"rb20": (cand, ref), "short": (cand.isel(0, 192), ref.isel(0, 192))}, path)
+    assert path.stat().st_size > 10_000
+
+
+def test_energy_book_table_lists_every_term_for_both_plants():
+    from jbc.eval.plant_comparison import format_energy_book
+    from jbc.sims.plant.fidelity import BOOK_TERMS
+
+    ref = run_trajectory(days=1)
+    cols = {t: np.full(96, 1.0 + i) for i, t in enumerate(BOOK_TERMS)}
+    a, b = with_columns(ref, cols), with_columns(ref, {t: v + 0.5 for t, v in cols.items()})
+    table = format_energy_book({"rb20": (a, b)}, names=("JAX", "E+"))
+    for term in BOOK_TERMS + ("loop_residual",):
+        assert f"| {term} (" in table
+    assert "rb20: JAX / E+" in table and "1.00 / 1.50" in table  # q_hp
+    # a plant that lacks a term shows NaN, not a number
+    assert "nan / " in format_energy_book({"x": (ref, b)})

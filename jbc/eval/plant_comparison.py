@@ -8,18 +8,90 @@ from __future__ import annotations
 import numpy as np
 
 from jbc.eval.tables import format_table
+from jbc.sims.plant.fidelity import BOOK_TERMS, daily_error_slope, energy_book
 
 
 def format_comparison_table(rows: dict, *, title: str = "") -> str:
-    """Markdown table of `jbc.sims.plant.fidelity.plant_errors` results, one row per control set."""
+    """Markdown table of `jbc.sims.plant.fidelity.plant_errors` results, one row per control set.
+
+    ``slope`` is the daily thermal-power error against the daily mean
+    outdoor temperature (kW/K; 0 where the candidate's error does not
+    depend on the weather).
+    """
     header = (["controls"] + [f"MAE z{j} (K)" for j in range(1, 9)]
-              + ["P_th JAX / E+ (kW)", "P_th err (%)", "grid JAX / E+ (kW)", "grid err (%)", "supply MAE (K)"])
+              + ["P_th JAX / E+ (kW)", "P_th err (%)", "slope (kW/K)", "grid JAX / E+ (kW)", "grid err (%)",
+                 "supply MAE (K)"])
     body = []
     for name, m in rows.items():
         body.append([name] + [float(x) for x in m["zone_mae_k"]]
                     + [f"{m['p_th_kw']:.2f} / {m['p_th_ep_kw']:.2f}", 100 * m["p_th_rel"],
+                       m.get("p_th_slope_kw_per_k", float("nan")),
                        f"{m['grid_kw']:.2f} / {m['grid_ep_kw']:.2f}", 100 * m["grid_rel"], m["supply_mae_k"]])
-    return format_table(header, body, digits=[0] + [2] * 8 + [0, 1, 0, 1, 2], title=title)
+    return format_table(header, body, digits=[0] + [2] * 8 + [0, 1, 3, 0, 1, 2], title=title)
+
+
+_BOOK_LABELS = {"q_hp": "heat pump to the loop", "p_hp": "compressor electricity", "q_hp_source": "source side",
+                "q_ground": "borehole field to the source loop", "q_loop_pump": "loop pump heat",
+                "q_coils": "fan coils to the zones", "q_tanks": "heat-pump coils to the tanks",
+                "q_heaters": "tank elements", "q_tank_loss": "tank losses", "q_dhw": "hot water delivered",
+                "loop_residual": "loop residual: q_hp + q_loop_pump - q_coils - q_tanks"}
+
+
+def format_energy_book(runs: dict, *, names: tuple[str, str] = ("JAX", "E+"), title: str = "") -> str:
+    """Markdown table of both plants' energy books (`jbc.sims.plant.fidelity.energy_book`, mean kW).
+
+    Args:
+      runs: ``{control set: (candidate trajectory, reference trajectory)}``
+        (`jbc.experiments.plant_comparison.compare_plants`' second result).
+      names: the two plants' names in the column headers.
+    """
+    books = {k: (energy_book(a), energy_book(b)) for k, (a, b) in runs.items()}
+    header = ["term (kW)"] + [f"{k}: {names[0]} / {names[1]}" for k in books]
+    body = []
+    for term in BOOK_TERMS + ("loop_residual",):
+        body.append([f"{term} ({_BOOK_LABELS[term]})"] + [f"{a[term]:.2f} / {b[term]:.2f}" for a, b in books.values()])
+    return format_table(header, body, title=title)
+
+
+def plot_error_against_outdoor(runs: dict, path, *, channel: str = "p_th", title: str = "",
+                               names: tuple[str, str] = ("JAX", "EnergyPlus")):
+    """Daily mean error of ``channel`` against the daily mean outdoor temperature, one colour per run.
+
+    Each run's points carry its least-squares line; the legend gives its
+    slope (`jbc.sims.plant.fidelity.daily_error_slope`). A plant whose
+    errors do not depend on the weather shows flat lines around 0.
+
+    Args:
+      runs: ``{name: (candidate trajectory, reference trajectory)}``.
+      path: where to write the figure (PNG).
+
+    Returns:
+      the ``Figure`` (closed).
+    """
+    from jbc.eval.figures import channel_label, pyplot
+
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
+    for i, (name, (cand, ref)) in enumerate(runs.items()):
+        slope, t, e = daily_error_slope(cand, ref, channel)
+        ax.scatter(t, e, color=f"C{i % 10}", s=18)
+        label = f"{name}: slope {slope:+.3f} per K" if np.isfinite(slope) else f"{name}: too few days for a slope"
+        if np.isfinite(slope):
+            c = np.polyfit(t, e, 1)
+            x = np.array([t.min(), t.max()])
+            ax.plot(x, np.polyval(c, x), color=f"C{i % 10}", lw=1.2, label=label)
+        else:
+            ax.scatter([], [], color=f"C{i % 10}", label=label)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xlabel("daily mean outdoor temperature (degC)")
+    unit = ref.units[ref.index(channel)]
+    ax.set_ylabel(f"daily mean {channel}: {names[0]} - {names[1]} ({unit})")
+    ax.set_title(title or f"{channel_label(channel, unit='')}: daily error against outdoor temperature", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return fig
 
 
 def _period(n_steps: int, step_s: float) -> tuple[int, str]:

@@ -18,7 +18,7 @@ import numpy as np
 
 from jbc import calendar
 from jbc.control.rule_based import RULE_BASED, open_loop_controls
-from jbc.eval.plant_comparison import plot_comparison
+from jbc.eval.plant_comparison import plot_comparison, plot_error_against_outdoor
 from jbc.sims import plant as jplant
 from jbc.sims.excitation import piecewise_constant
 from jbc.sims.interface import Plant
@@ -57,8 +57,10 @@ def compare_plants(reference: Plant, candidate: Plant, weather, *, start: str = 
       start, days: the period (whole days from local midnight).
       control_sets: names from `CONTROL_SETS`.
       seed: seed of the random excitation.
-      out: folder for ``<set>_{jax,energyplus}.h5`` and ``<set>.png`` (optional;
-        the file names use the plants' ``metadata()["plant"]``).
+      out: folder for ``<set>_{jax,energyplus}.h5``, ``<set>.png`` and
+        ``p_th_error_vs_t_out.png`` (the daily thermal-power error against the
+        daily mean outdoor temperature, every set; optional; the file names
+        use the plants' ``metadata()["plant"]``).
       progress: progress bars.
 
     Returns:
@@ -96,4 +98,8 @@ def compare_plants(reference: Plant, candidate: Plant, weather, *, start: str = 
             plot_comparison(cand_traj, ref_traj, out / f"{name}.png",
                             title=f"{name}: {candidate.name} and {reference.name}, {days} days from {start}",
                             names=(candidate.name, reference.name))
+    if out is not None:
+        plot_error_against_outdoor(runs, out / "p_th_error_vs_t_out.png", names=(candidate.name, reference.name),
+                                   title=f"thermal power, {candidate.name} - {reference.name}: daily error against "
+                                         f"outdoor temperature, {days} days from {start}")
     return errors, runs

@@ -139,12 +139,55 @@ def trace_trajectory(trace: Trace, *, utc_offset_h: float = 1.0) -> signals.Traj
     return signals.Trajectory(values, names, units, float(first), CONTROL_STEP_S, utc_offset_h)
 
 
+#: The energy-book terms `energy_book` reports (block-mean channels, kW), in the loop's order.
+BOOK_TERMS = ("q_hp", "p_hp", "q_hp_source", "q_ground", "q_loop_pump", "q_coils", "q_tanks", "q_heaters",
+              "q_tank_loss", "q_dhw")
+
+
+def energy_book(traj) -> dict:
+    """Mean of each `BOOK_TERMS` channel over ``traj`` (kW; NaN where it lacks one) and the loop's residual.
+
+    ``loop_residual = q_hp + q_loop_pump - q_coils - q_tanks``: the heat the
+    heating loop takes in and does not deliver to the zones or the tanks
+    (its storage change plus whatever else the plant books there; 0 for the
+    JAX plant over a run that ends where it began).
+    """
+    have = set(traj.channels)
+    out = {n: float(np.mean(np.asarray(traj[n]))) if n in have else float("nan") for n in BOOK_TERMS}
+    out["loop_residual"] = out["q_hp"] + out["q_loop_pump"] - out["q_coils"] - out["q_tanks"]
+    return out
+
+
+def daily_error_slope(traj, ref, channel: str = "p_th") -> tuple[float, np.ndarray, np.ndarray]:
+    """Slope of the daily mean error of ``channel`` against the daily mean outdoor temperature.
+
+    Days are whole groups of 96 blocks from the first (a last partial day
+    is left out); the outdoor temperature is ``ref``'s ``t_out``.
+
+    Returns:
+      ``(slope, t_out_day [D], error_day [D])``: the least-squares slope
+      (``channel``'s unit per K; NaN with fewer than 3 days or no spread in
+      temperature), the daily mean temperatures (degC) and errors
+      ``traj - ref``.
+    """
+    per_day = int(round(86400.0 / ref.step_s))
+    d = ref.n_steps // per_day
+    day = lambda x: np.asarray(x, np.float64)[:d * per_day].reshape(d, per_day).mean(axis=1)  # noqa: E731
+    t = day(ref["t_out"])
+    e = day(traj[channel]) - day(ref[channel])
+    if d < 3 or np.ptp(t) < 1e-6:
+        return float("nan"), t, e
+    return float(np.polyfit(t, e, 1)[0]), t, e
+
+
 def plant_errors(traj, ref) -> dict:
     """How ``traj`` departs from ``ref`` (two 15-minute trajectories of the same blocks).
 
     Returns per-zone MAE and mean difference (K, ``[8]``), mean thermal power
     and grid exchange ``|p_el - p_pv|`` of both (kW) with their relative
-    errors, and the heat-pump supply temperature MAE (K).
+    errors, the slope of the daily thermal-power error against the daily
+    mean outdoor temperature (kW/K, `daily_error_slope`), and the heat-pump
+    supply temperature MAE (K).
     """
     if traj.n_steps != ref.n_steps:
         raise ValueError(f"plant_errors: {traj.n_steps} blocks against {ref.n_steps}")
@@ -152,8 +195,10 @@ def plant_errors(traj, ref) -> dict:
     b = {n: np.asarray(ref[n]) for n in ("p_th", "p_el", "p_pv", "t_supply")}
     dz = np.stack([np.asarray(traj[f"t_zone_{j}"]) - np.asarray(ref[f"t_zone_{j}"]) for j in range(1, 9)], 1)
     grid, grid_ref = np.mean(np.abs(a["p_el"] - a["p_pv"])), np.mean(np.abs(b["p_el"] - b["p_pv"]))
+    slope = daily_error_slope(traj, ref)[0] if "t_out" in ref.channels else float("nan")
     return dict(zone_mae_k=np.mean(np.abs(dz), 0), zone_bias_k=np.mean(dz, 0),
                 p_th_kw=a["p_th"].mean(), p_th_ep_kw=b["p_th"].mean(), p_th_rel=a["p_th"].mean() / b["p_th"].mean() - 1,
+                p_th_slope_kw_per_k=slope,
                 grid_kw=grid, grid_ep_kw=grid_ref, grid_rel=grid / grid_ref - 1.0,
                 supply_mae_k=np.mean(np.abs(a["t_supply"] - b["t_supply"])))
 

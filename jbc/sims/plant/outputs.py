@@ -9,8 +9,9 @@ heat and compressor power, supply / return / loop temperatures (block end),
 tank temperatures (bottom node, EnergyPlus' sensor node, top node; block
 end), fan-coil heat per zone, heat to the tanks and to the households' hot
 water, tank elements, pumps, fans, source temperature, block-mean zone
-temperatures, and the energy books (net heat across the plant's boundary
-and the sum of the absolute flows; kW).
+temperatures, the heat-pump loop's energy book (`ENERGY_BOOK`), and the
+plant's own energy check (net heat across the plant's boundary and the sum
+of the absolute flows; kW).
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ class StepOut(Struct):
     now), ``t_supply`` (mean over the step), ``t_return``, ``t_loop`` (end),
     ``t_tank [4, 4]``, ``q_coil_w``, ``q_heater_w``, ``p_heater_w``,
     ``q_dhw_w``, ``q_loss_w``, ``p_dhw_pump_w``, ``p_loop_pump_w``,
-    ``q_pump_heat_w``, ``p_borehole_w``, ``q_ground_w`` (from the far field),
+    ``q_pump_heat_w``, ``q_imbalance_w`` (EnergyPlus' loop imbalance), ``p_borehole_w``, ``q_ground_w`` (from the far field),
     ``t_source``, ``q_envelope_w`` (from outdoors through the envelope), and
     the drivers' ``p_other_kw``, ``p_pv_kw``, ``q_solar_w``, ``q_int_w``.
     """
@@ -63,6 +64,7 @@ class StepOut(Struct):
     p_dhw_pump_w: jax.Array
     p_loop_pump_w: jax.Array
     q_pump_heat_w: jax.Array
+    q_imbalance_w: jax.Array
     p_borehole_w: jax.Array
     q_ground_w: jax.Array
     t_source: jax.Array
@@ -87,29 +89,39 @@ class StepOut(Struct):
         return self.p_th_kw + self.p_other_kw
 
     def boundary_flows_w(self) -> jax.Array:
-        """Heat flows into the plant (zones, loop, tanks, borehole) across its boundary ``[..., 11]``, W.
+        """Heat flows into the plant (zones, loop, tanks, borehole) across its boundary ``[..., 12]``, W.
 
         Envelope (conduction, infiltration, glazing), summer extra
         infiltration, solar, internal gains, fan heat, pump heat, compressor
         electricity, far-field ground, tank elements, minus tank losses and
-        hot water delivered. Their sum equals the change of `stored_heat_j`.
+        hot water delivered, and the loop's imbalance (EnergyPlus' book,
+        `jbc.sims.plant.params.LoopParams`). Their sum equals the change of
+        `stored_heat_j`.
         """
         s = lambda x: jnp.sum(x, axis=-1)  # noqa: E731
         return jnp.stack([self.q_envelope_w, s(self.q_inf_w), s(self.q_solar_w), s(self.q_int_w),
                           s(self.p_fan_w), self.q_pump_heat_w, self.p_hp_w, self.q_ground_w,
-                          s(self.q_heater_w), -s(self.q_loss_w), -s(self.q_dhw_w)], axis=-1)
+                          s(self.q_heater_w), -s(self.q_loss_w), -s(self.q_dhw_w), self.q_imbalance_w], axis=-1)
 
 
 # ---------------------------------------------------------------------------
 # Channels of the 15-minute output
 # ---------------------------------------------------------------------------
 _TANK_NODES = (("bottom", tanks.COIL_OUT), ("sensor", tanks.SENSOR), ("top", tanks.TOP))
+#: The heat-pump loop's energy book beyond ``q_hp``, ``p_hp``, ``q_tanks`` and ``q_dhw`` (block means,
+#: kW), named alike in EnergyPlus' mapping: heat from the source side, the loop pump's heat to the
+#: water, the fan coils' heat to the zones, the tank elements' heat, the tanks' losses and the heat
+#: the borehole field gives the source loop, and the loop's imbalance (heat into the loop water from
+#: no component; EnergyPlus reports none, `jbc.sims.plant.fidelity.energy_book` derives its own).
+ENERGY_BOOK: tuple[str, ...] = ("q_hp_source", "q_loop_pump", "q_coils", "q_heaters", "q_tank_loss", "q_ground",
+                                "q_loop_imbalance")
 DIAGNOSTICS: tuple[str, ...] = (
     ("hp_on_frac", "hp_enabled_frac", "hp_cop", "q_hp", "p_hp", "t_supply", "t_return", "t_loop")
     + tuple(f"t_tank_{i}_{n}" for i in range(1, 5) for n, _ in _TANK_NODES)
     + tuple(f"q_fc_{j}" for j in range(1, 9))
     + ("q_tanks", "q_dhw", "p_heaters", "p_pumps", "p_fans", "t_source")
     + tuple(f"t_zone_mean_{j}" for j in range(1, 9))
+    + ENERGY_BOOK
     + ("heat_in", "heat_through"))
 #: Channels of `advance` values and `simulate` trajectories, in order.
 PLANT_CHANNELS: tuple[str, ...] = (signals.CONTROLS + signals.DISTURBANCES + signals.OUTPUTS
@@ -142,5 +154,9 @@ def block_values(u_c, d: Drivers, o: StepOut) -> jax.Array:
              jnp.stack([jnp.sum(mean(o.q_coil_w)) * 1e-3, jnp.sum(mean(o.q_dhw_w)) * 1e-3,
                         jnp.sum(mean(o.p_heater_w)) * 1e-3, mean(o.p_pumps_w) * 1e-3,
                         jnp.sum(mean(o.p_fan_w)) * 1e-3, o.t_source[-1]]),
-             mean(o.t_air), jnp.stack([jnp.sum(flows), jnp.sum(jnp.abs(flows))]) * 1e-3]
+             mean(o.t_air),
+             jnp.stack([mean(o.q_hp_w - o.p_hp_w), mean(o.q_pump_heat_w), jnp.sum(mean(o.q_fc_w)),
+                        jnp.sum(mean(o.q_heater_w)), jnp.sum(mean(o.q_loss_w)), mean(o.q_hp_w - o.p_hp_w),
+                        mean(o.q_imbalance_w)]) * 1e-3,
+             jnp.stack([jnp.sum(flows), jnp.sum(jnp.abs(flows))]) * 1e-3]
     return jnp.concatenate([jnp.atleast_1d(p) for p in parts])

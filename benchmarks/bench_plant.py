@@ -49,6 +49,7 @@ class NumpyPlant:
         self.band_on, self.band_off = float(fc.band_on_k), float(fc.band_off_k)
         self.c_loop, self.m_cp = float(lp.c_j_per_k), float(lp.flow_kg_s) * CP
         self.pump_w, self.pump_heat = float(lp.pump_w), float(lp.pump_heat)
+        self.hp_lost, self.imb_gain = float(lp.hp_heat_lost), float(lp.imbalance_gain_w)
         self.q_ref, self.p_ref, self.t_ref = float(hp.q_ref_w), float(hp.p_ref_w), float(hp.t_ref_k)
         self.cap, self.pow = g(hp.cap_coef), g(hp.pow_coef)
         self.bore_w = float(hp.borehole_pump_w)
@@ -105,10 +106,11 @@ class NumpyPlant:
                 dT = q_cap / self.m_cp
                 cdt = self.c_loop / dt
                 p_pump = enabled * self.pump_w
-                q_pump = p_pump * self.pump_heat
-                den = max(q_cap - G * dT, 1.0)
+                q_pump = p_pump * self.pump_heat + enabled * self.imb_gain  # pump heat and the loop's imbalance gain
+                q_eff = (1.0 - self.hp_lost) * q_cap
+                den = max(q_eff - G * dT, 1.0)
                 f = min(max(((cdt + G) * sp_hp - cdt * t_loop - q_pump - K) / den, 0.0), enabled)
-                t_loop = (cdt * t_loop + f * (q_cap - G * dT) + q_pump + K) / (cdt + G)
+                t_loop = (cdt * t_loop + f * (q_eff - G * dT) + q_pump + K) / (cdt + G)
                 t_s = t_loop + f * dT
                 q_fc = g_fc * t_s - k_fc
                 q_hp, p_hp = f * q_cap, f * p_full

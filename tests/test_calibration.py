@@ -69,12 +69,12 @@ def setup():
 
 @pytest.fixture(scope="module")
 def fit(setup):
-    return cal.calibrate(setup["base"], setup["refs"], setup["weather"], names=NAMES, steps=20, learning_rate=0.05,
+    return cal.calibrate(setup["base"], setup["refs"], setup["weather"], names=NAMES, steps=30, learning_rate=0.05,
                          width_k=WIDTH_K, warmup_days=WARMUP_DAYS)
 
 
 def test_calibrate_moves_toward_the_known_multipliers(setup, fit):
-    assert fit.loss_history.shape == (21,) and set(fit.term_history) == set(cal.LossScales().terms())
+    assert fit.loss_history.shape == (31,) and set(fit.term_history) == set(cal.LossScales().terms())
     assert fit.loss_history[-1] < 0.1 * fit.loss_history[0]
     for name in NAMES:
         start_error = abs(float(setup["theta_true"][name]))  # from the defaults, log-multiplier 0

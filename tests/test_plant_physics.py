@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from jbc.sims import plant
-from jbc.sims.plant import heatpump
+from jbc.sims.plant import fidelity, heatpump
 from jbc.sims.weather.synthetic import synthetic_weather
 from tests.helpers import RB20, const_weather
 
@@ -66,6 +66,32 @@ def test_energy_balance_closes_over_a_month(params, weather_year):
     through = float(np.sum(np.asarray(traj["heat_through"]))) * 900.0e3
     assert through > 1e10  # a month of ~10 kW flows
     assert abs(stored - heat_in) <= 1e-6 * through
+    # The loop's book: what the heat pump and the pump put in, less the coils' and tanks' heat, is the
+    # modelled EnergyPlus imbalance plus the loop's storage change (1.2 MJ/K over a few K: < 0.01 kW
+    # over a month).
+    book = fidelity.energy_book(traj)
+    imbalance = float(np.mean(np.asarray(traj["q_loop_imbalance"])))
+    assert book["q_hp"] > 5.0 and abs(imbalance) > 0.5
+    assert book["loop_residual"] + imbalance == pytest.approx(0.0, abs=0.01)
+    assert book["q_hp_source"] == pytest.approx(book["q_hp"] - book["p_hp"], rel=1e-9)
+
+
+def test_a_conserving_loop_needs_less_heat_pump_when_the_loop_loses_nothing(params, weather_year):
+    # With the imbalance off the heat pump delivers exactly what the coils and tanks take (less the pump's
+    # heat); with it on, in January, it runs longer for the same zone heat.
+    drivers = plant.make_drivers(params, weather_year.between("01-01", "01-31"))
+    k = drivers.n_steps // 5
+    u = np.tile(RB20[None], (k, 1))
+    conserving = params.replace(loop=params.loop.replace(hp_heat_lost=0.0 * params.loop.hp_heat_lost,
+                                                         imbalance_gain_w=0.0 * params.loop.imbalance_gain_w))
+    books = []
+    for p in (params, conserving):
+        _, traj = plant.simulate_chunked(p, plant.initial_state(p), u, drivers)
+        books.append(fidelity.energy_book(traj))
+    with_imb, without = books
+    assert abs(without["loop_residual"]) < 0.01
+    assert with_imb["q_hp"] > without["q_hp"] + 1.0
+    assert with_imb["q_coils"] == pytest.approx(without["q_coils"], rel=0.05)
 
 
 def test_physical_over_months_under_random_admissible_controls(params, weather_year):

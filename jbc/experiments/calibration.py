@@ -81,7 +81,11 @@ __all__ = [
 #: ``f_shade`` (``envelope.f_shade``, through the drivers' window solar heat), ``fan_coil_ua``
 #: (``fan_coils.ua_w_per_k``), ``mass_capacity`` (``envelope.c_mass_j_per_k``),
 #: ``air_mass_coupling`` (``envelope.h_air_mass_w_per_k``), ``ground_c`` and ``ground_h``
-#: (``ground.c_j_per_k``, ``ground.h_w_per_k``). The order of `jbc.sims.plant.params.FITTED`.
+#: (``ground.c_j_per_k``, ``ground.h_w_per_k``), ``roof_u`` (``envelope.h_roof_w_per_k``; its
+#: sol-air aperture, in the drivers, stays), ``exposed_floor_u`` (``envelope.h_exposed_floor_w_per_k``),
+#: ``interfloor_u`` (``envelope.h_floor_w_per_k``), ``ground_t`` (``ground.t_undisturbed_c``, degC
+#: scaled), ``loop_loss`` and ``loop_gain``
+#: (``loop.hp_heat_lost``, ``loop.imbalance_gain_w``). The order of `jbc.sims.plant.params.FITTED`.
 MULTIPLIERS: tuple[str, ...] = tuple(_params.FITTED)
 
 BLOCKS_PER_DAY = 96

@@ -109,7 +109,7 @@ def _step(params: PlantParams, op: envelope.EnvelopeOperator, state: PlantState,
     coil = coil_req * enabled
     G = sums[0] + enabled * sums[1]
     K = sums[2] + enabled * sums[3]
-    f, t_loop, t_s, p_pump, q_pump = heatpump.dispatch(lp, state.t_loop, enabled, q_cap, G, K, sp_hp, DT)
+    f, t_loop, t_s, p_pump, q_pump, q_imb = heatpump.dispatch(lp, state.t_loop, enabled, q_cap, G, K, sp_hp, DT)
     q_fc = g_fc * t_s - k_fc
     q_hp, p_hp = f * q_cap, f * p_full
     t_ret = t_s - (G * t_s - K) / (lp.flow_kg_s * CP_WATER)
@@ -135,7 +135,8 @@ def _step(params: PlantParams, op: envelope.EnvelopeOperator, state: PlantState,
                   t_return=jnp.where(enabled > 0, t_ret, t_loop), t_loop=t_loop, t_tank=t_tank,
                   q_coil_w=tk["q_coil"], q_heater_w=tk["q_heater"], p_heater_w=tk["p_heater"],
                   q_dhw_w=tk["q_dhw"], q_loss_w=tk["q_loss"], p_dhw_pump_w=tk["p_pump"], p_loop_pump_w=p_pump,
-                  q_pump_heat_w=q_pump, p_borehole_w=f * hp.borehole_pump_w, q_ground_w=q_far, t_source=t_ground,
+                  q_pump_heat_w=q_pump, q_imbalance_w=q_imb, p_borehole_w=f * hp.borehole_pump_w, q_ground_w=q_far,
+                  t_source=t_ground,
                   q_envelope_w=q_env, p_other_kw=d.p_other_kw,
                   p_pv_kw=d.p_pv_kw, q_solar_w=d.q_solar_w, q_int_w=d.q_int_w)
     return new, out

@@ -12,8 +12,8 @@ diagonal ``h`` of the conductances to outdoors),
 exactly conservative: ``sum C (x' - x) = dt (sum q + sum h (T_out - x'))``
 to rounding, which is how the plant keeps its energy books.
 
-Couplings: air-outdoor (infiltration, glazing), mass-outdoor (opaque
-envelope), air-mass per zone, day-night partition per apartment (air-air)
+Couplings: air-outdoor (infiltration, glazing), mass-outdoor (facades, roof,
+the slab over outdoor air), air-mass per zone, day-night partition per apartment (air-air)
 and the slab between a zone and the one above (air-air; its capacity sits in
 the mass nodes).
 """
@@ -48,7 +48,8 @@ def _laplacian(pairs: np.ndarray, g: jax.Array, n: int) -> jax.Array:
 def network(env: EnvelopeParams) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Capacities ``C [16]`` (J/K), conductance matrix ``K [16, 16]`` and ``h [16]`` (W/K)."""
     C = jnp.concatenate([env.c_air_j_per_k, env.c_mass_j_per_k])
-    h = jnp.concatenate([env.h_inf_w_per_k + env.h_win_w_per_k, env.h_opaque_w_per_k])
+    h = jnp.concatenate([env.h_inf_w_per_k + env.h_win_w_per_k,
+                         env.h_opaque_w_per_k + env.h_roof_w_per_k + env.h_exposed_floor_w_per_k])
     K = (_laplacian(_AIR_MASS, env.h_air_mass_w_per_k, N_NODES)
          + _laplacian(_DAY_NIGHT, env.h_day_night_w_per_k, N_NODES)
          + _laplacian(_FLOOR, env.h_floor_w_per_k, N_NODES)

@@ -3,25 +3,24 @@
 Sources: ``[IDF]`` the EnergyPlus model of the paper's building (Energym
 ``Apartments_heavy_th.idf`` in ``../shared/energym``), read object by object;
 ``[CAL]`` ``../shared/reference/plant-calibration.md``; ``[FIT]`` fitted to
-the EnergyPlus trace ``traces/rb20_febmar_iwec.npz`` by gradient descent
-through this plant (``benchmarks/fit_plant.py``; the IDF value is given
-beside the fitted one). Zones are indexed as ``jbc.signals.OUTPUTS`` (zone
+EnergyPlus runs by gradient descent through this plant
+(``benchmarks/plant_doe.py``, `jbc.experiments.calibration`; the IDF value
+is given beside the fitted one). Zones are indexed as ``jbc.signals.OUTPUTS`` (zone
 ``2i`` / ``2i+1`` = day / night area of apartment ``i``, floor ``i``).
 
 Every numeric field is a pytree leaf (so ``vmap`` over stacked parameter
 sets works); structural options are static fields.
 
 Fitted values (`FITTED`, multipliers applied by `default_params` to the IDF
-values documented on each field): infiltration x 0.931 (0.0777 m3/s per
-zone), window U x 0.929 (3.16 W/m2K), shading factor x 1.205 (0.42),
-fan-coil UA x 0.846 (110 W/K; the IDF rating gives 116 by epsilon-NTU),
-mass capacity x 2.00 (600 kJ/K per m2 of floor: the slabs, partitions and
-party walls in full), air-mass coupling x 0.506 (9.1 W/K per m2 of floor,
-~2 W/m2K of convection on ~4.5 m2 of surface per m2 of floor), borehole
-capacity x 0.845 and conductance x 1.49 (2.0 GJ/K, 4.2 kW/K). With them the
-plant matches the EnergyPlus RB 20 trace (Feb-Mar, IWEC): zone MAE
-0.19-0.21 K, mean thermal electricity -0.4 %, mean grid exchange -4.6 %,
-supply temperature MAE 1.25 K.
+values documented on each field, fitted on a design of 24 EnergyPlus runs
+from winter to summer in four climates, ``benchmarks/plant_doe.py``):
+infiltration x 1.01, window U x 0.94, shading factor x 1.54, fan-coil UA x
+0.86, mass capacity x 2.53, air-mass coupling x 0.35, borehole capacity x
+0.80 and conductance x 1.19, undisturbed ground x 1.127 (15.1 degC),
+roof U x 1.39, the slab over outdoor air x 0.45, the slabs between floors
+x 0.18, and the loop's EnergyPlus imbalance as measured (x 1.00). The
+held-out runs of that design (other months, controllers, seeds and a
+-4.5 K climate) and the tables before and after are in BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -55,7 +54,8 @@ def _per_zone(day, night) -> np.ndarray:
 
 #: Shapes of the array leaves of the parts (the rest are scalars) and the leaves that may be negative.
 _SHAPES = {**{n: (8,) for n in ("c_air_j_per_k", "c_mass_j_per_k", "h_inf_w_per_k", "h_win_w_per_k",
-                               "h_opaque_w_per_k", "h_air_mass_w_per_k", "window_area_m2", "window_azimuth_deg",
+                               "h_opaque_w_per_k", "h_roof_w_per_k", "h_exposed_floor_w_per_k",
+                               "h_air_mass_w_per_k", "window_area_m2", "window_azimuth_deg",
                                "floor_area_m2", "daylit", "ua_w_per_k", "fan_w")},
            "h_day_night_w_per_k": (4,), "h_floor_w_per_k": (6,), "opaque_aperture_m2": (8, 3),
            "cap_coef": (3,), "pow_coef": (3,), "ua_node_w_per_k": (4,), "peak_draw_m3_s": (4,)}
@@ -79,9 +79,11 @@ class EnvelopeParams(Struct):
       h_inf_w_per_k: infiltration ``[8]``, rho c_p x 0.167 m3/s x 0.5 [IDF
         ``ZoneInfiltration:DesignFlowRate`` with ``ON_VENT`` 0.5 Oct-May].
       h_win_w_per_k: glazing, air node to outdoors ``[8]`` [IDF U 3.4 x 9.72 / 11.17 m2].
-      h_opaque_w_per_k: opaque envelope, mass node to outdoors ``[8]`` [IDF
-        U 0.98 facade x net areas 5.8 / 29.2 m2; + roof U 0.545 on floor 4;
-        + exposed slab U 2.11 x 35.9 m2 under zone 1 (P1 night)].
+      h_opaque_w_per_k: facades, mass node to outdoors ``[8]`` [IDF U 0.98 x
+        net areas 5.8 / 29.2 m2].
+      h_roof_w_per_k: roof, mass node to outdoors ``[8]`` [IDF U 0.545 on floor 4; 0 below].
+      h_exposed_floor_w_per_k: slab over outdoor air, mass node to outdoors
+        ``[8]`` [IDF U 2.11 x 35.9 m2 under zone 2 (P1 night); 0 elsewhere].
       h_air_mass_w_per_k: air-to-mass convection ``[8]`` [CAL 18 W/K per m2 floor].
       h_day_night_w_per_k: day-night partition per apartment ``[4]`` [IDF
         ``PARTITIONS`` 27 m2, U 1.87 with films].
@@ -103,6 +105,8 @@ class EnvelopeParams(Struct):
     h_inf_w_per_k: jax.Array
     h_win_w_per_k: jax.Array
     h_opaque_w_per_k: jax.Array
+    h_roof_w_per_k: jax.Array
+    h_exposed_floor_w_per_k: jax.Array
     h_air_mass_w_per_k: jax.Array
     h_day_night_w_per_k: jax.Array
     h_floor_w_per_k: jax.Array
@@ -181,12 +185,25 @@ class LoopParams(Struct):
       pump_w: loop pump electric power while anything calls [IDF ``Pump:ConstantSpeed`` 1000 W].
       pump_heat: share of pump power heating the water [IDF motor efficiency 0.9,
         EnergyPlus puts the shaft power into the fluid].
+      hp_heat_lost, imbalance_gain_w: EnergyPlus' own book of this loop does
+        not close. Its output variables give, over 14-day runs from winter
+        to summer and from 3 to 22 degC mean outdoor temperature,
+        ``q_hp + q_loop_pump - q_coils - q_tanks = hp_heat_lost q_hp -
+        imbalance_gain_w [pump on]`` (0.42 and 4.4 kW by least squares on 18
+        runs, 0.2 kW rms; ``benchmarks/plant_doe.py``): the loop loses a share
+        of the heat pump's heat and gains heat while its pump runs, neither
+        of which reaches a zone, a tank or a meter. The plant books the same
+        flow (``q_loop_imbalance``) so that its heat pump runs as long as
+        EnergyPlus' does for the same heat to the zones; set both to 0 for a
+        loop that conserves energy. [EnergyPlus books, then FIT]
     """
 
     c_j_per_k: jax.Array
     flow_kg_s: jax.Array
     pump_w: jax.Array
     pump_heat: jax.Array
+    hp_heat_lost: jax.Array
+    imbalance_gain_w: jax.Array
 
     def __check_init__(self) -> None:
         _check_part(self)
@@ -322,8 +339,10 @@ def _envelope() -> EnvelopeParams:
     c_air = 15.0 * rho_cp_air * _AREA * 2.5
     h_inf = 1227.0 * 0.167 * 0.5 * np.ones(8)
     opaque = 0.98 * _per_zone(5.78, 29.21)
-    opaque[6:] += 0.545 * _AREA[6:]  # roof over floor 4
-    opaque[1] += 2.11 * 35.9  # P1 night zone over outdoor air
+    roof = np.zeros(8)
+    roof[6:] = 0.545 * _AREA[6:]  # roof over floor 4
+    exposed = np.zeros(8)
+    exposed[1] = 2.11 * 35.9  # P1 night zone over outdoor air
     floor = 1.91 * np.tile(_AREA[:2], 3)  # zone j <-> j + 2
     aperture = np.zeros((8, 3))
     k = 0.7 / 25.0
@@ -336,6 +355,8 @@ def _envelope() -> EnvelopeParams:
         h_inf_w_per_k=_a(h_inf),
         h_win_w_per_k=_a(3.4 * _per_zone(9.72, 11.17)),
         h_opaque_w_per_k=_a(opaque),
+        h_roof_w_per_k=_a(roof),
+        h_exposed_floor_w_per_k=_a(exposed),
         h_air_mass_w_per_k=_a(18.0 * _AREA),
         h_day_night_w_per_k=_a(1.87 * 27.0 * np.ones(4)),
         h_floor_w_per_k=_a(floor),
@@ -358,7 +379,8 @@ def _base() -> PlantParams:
         fan_coils=FanCoilParams(ua_w_per_k=_a(130.0 * np.ones(8)), fan_w=_a(36.9 * np.ones(8)),
                                 band_on_k=_a(0.5), band_off_k=_a(0.1)),
         loop=LoopParams(c_j_per_k=_a(0.288 * RHO_WATER * CP_WATER), flow_kg_s=_a(1.916804),
-                        pump_w=_a(1000.0), pump_heat=_a(0.9)),
+                        pump_w=_a(1000.0), pump_heat=_a(0.9), hp_heat_lost=_a(0.42),
+                        imbalance_gain_w=_a(4400.0)),
         heat_pump=HeatPumpParams(q_ref_w=_a(48580.0), p_ref_w=_a(4260.0),
                                  cap_coef=_a([-2.30157, -2.33359, 5.65714]),
                                  pow_coef=_a([-12.12273, 12.0128, 1.15514]),
@@ -387,17 +409,25 @@ def energyplus_params() -> PlantParams:
     return default_params().replace(pv=_pv.ENERGYPLUS_PV)
 
 
-#: Multipliers on the IDF values found by ``benchmarks/fit_plant.py`` [FIT] (Adam, 50
-#: iterations, lr 0.03, switching relaxed to 0.2 K; see that script for the loss).
+#: Multipliers on the IDF values (and on the loop's EnergyPlus imbalance) found by
+#: ``benchmarks/plant_doe.py fit`` [FIT]: the 24 fitted EnergyPlus runs of its design (14 days in
+#: January, March and July, IWEC and shifted by -6, -3 and +3 K, RB 20 and random controls) together,
+#: Adam, 100 iterations, lr 0.03, switching relaxed to 0.2 K, from the earlier trace fit.
 FITTED = {
-    "infiltration": 0.9307,
-    "window_u": 0.9286,
-    "f_shade": 1.2053,
-    "fan_coil_ua": 0.8463,
-    "mass_capacity": 1.9957,
-    "air_mass_coupling": 0.5057,
-    "ground_c": 0.8452,
-    "ground_h": 1.4948,
+    "infiltration": 1.0095,
+    "window_u": 0.9405,
+    "f_shade": 1.5358,
+    "fan_coil_ua": 0.8647,
+    "mass_capacity": 2.5305,
+    "air_mass_coupling": 0.347,
+    "ground_c": 0.7999,
+    "ground_h": 1.1855,
+    "roof_u": 1.3935,
+    "exposed_floor_u": 0.4488,
+    "interfloor_u": 0.1832,
+    "ground_t": 1.1272,
+    "loop_loss": 0.9992,
+    "loop_gain": 0.9961,
 }
 
 
@@ -411,11 +441,17 @@ def scale(params: PlantParams, factors: dict) -> PlantParams:
         c_mass_j_per_k=e.c_mass_j_per_k * factors.get("mass_capacity", 1.0),
         h_air_mass_w_per_k=e.h_air_mass_w_per_k * factors.get("air_mass_coupling", 1.0),
         h_win_w_per_k=e.h_win_w_per_k * factors.get("window_u", 1.0),
+        h_roof_w_per_k=e.h_roof_w_per_k * factors.get("roof_u", 1.0),
+        h_exposed_floor_w_per_k=e.h_exposed_floor_w_per_k * factors.get("exposed_floor_u", 1.0),
+        h_floor_w_per_k=e.h_floor_w_per_k * factors.get("interfloor_u", 1.0),
     )
     fc = dataclasses.replace(fc, ua_w_per_k=fc.ua_w_per_k * factors.get("fan_coil_ua", 1.0))
     g = dataclasses.replace(params.ground, c_j_per_k=params.ground.c_j_per_k * factors.get("ground_c", 1.0),
-                            h_w_per_k=params.ground.h_w_per_k * factors.get("ground_h", 1.0))
-    return params.replace(envelope=e, fan_coils=fc, ground=g)
+                            h_w_per_k=params.ground.h_w_per_k * factors.get("ground_h", 1.0),
+                            t_undisturbed_c=params.ground.t_undisturbed_c * factors.get("ground_t", 1.0))
+    lp = dataclasses.replace(params.loop, hp_heat_lost=params.loop.hp_heat_lost * factors.get("loop_loss", 1.0),
+                             imbalance_gain_w=params.loop.imbalance_gain_w * factors.get("loop_gain", 1.0))
+    return params.replace(envelope=e, fan_coils=fc, ground=g, loop=lp)
 
 
 def _apply_fit(params: PlantParams) -> PlantParams:

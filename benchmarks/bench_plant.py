@@ -106,11 +106,13 @@ class NumpyPlant:
                 dT = q_cap / self.m_cp
                 cdt = self.c_loop / dt
                 p_pump = enabled * self.pump_w
-                q_pump = p_pump * self.pump_heat + enabled * self.imb_gain  # pump heat and the loop's imbalance gain
+                q_pump = p_pump * self.pump_heat
                 q_eff = (1.0 - self.hp_lost) * q_cap
+                need = (cdt + G) * sp_hp - cdt * t_loop - q_pump - K
+                q_gain = min(max(need, 0.0), enabled * self.imb_gain)  # the loop's imbalance gain, up to the need
                 den = max(q_eff - G * dT, 1.0)
-                f = min(max(((cdt + G) * sp_hp - cdt * t_loop - q_pump - K) / den, 0.0), enabled)
-                t_loop = (cdt * t_loop + f * (q_eff - G * dT) + q_pump + K) / (cdt + G)
+                f = min(max((need - q_gain) / den, 0.0), enabled)
+                t_loop = (cdt * t_loop + f * (q_eff - G * dT) + q_pump + q_gain + K) / (cdt + G)
                 t_s = t_loop + f * dT
                 q_fc = g_fc * t_s - k_fc
                 q_hp, p_hp = f * q_cap, f * p_full

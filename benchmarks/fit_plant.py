@@ -7,15 +7,15 @@ A thin caller of `jbc.experiments.calibration`: it loads the EnergyPlus
 runs to fit (default: the shared trace ``traces/rb20_febmar_iwec.npz``, RB
 20, IWEC, Feb-Mar 2017; or trajectories that ``jbc compare-plants`` wrote,
 ``*_energyplus.h5``), fits the log-multipliers of the IDF values
-(`jbc.experiments.calibration.MULTIPLIERS`: infiltration, window U, window
-shading factor, fan-coil UA, mass capacity, air-mass coupling, the borehole
-node's capacity and conductance) with `calibrate` (Adam, thermostats relaxed
+(`jbc.experiments.calibration.MULTIPLIERS`: envelope, fan coils, borehole
+node, the loop's EnergyPlus imbalance) with `calibrate` (Adam, thermostats relaxed
 to ``--width`` K, the loss of `jbc.experiments.calibration.LossScales`,
 runs averaged under ``vmap``), then re-runs every fitted and ``--check`` run
 with exact switching (`score_runs`), before (``FITTED`` now in the package)
 and after, and prints the fidelity tables and the multipliers to put in
-``jbc/sims/plant/params.py`` (``FITTED``); see BENCHMARKS.md for the command
-that produced the shipped values.
+``jbc/sims/plant/params.py`` (``FITTED``). The shipped values come from the
+design of experiments of ``benchmarks/plant_doe.py`` (BENCHMARKS.md); this
+script refits on the trace or on runs of your own.
 
 The fitted runs are replayed together, so they need equal lengths: runs of
 different lengths are fitted on their first common whole days (a note says

@@ -1,7 +1,7 @@
 """A design of experiments for the JAX plant against EnergyPlus: generate, calibrate, score.
 
     python benchmarks/plant_doe.py generate --out DIR [--jobs 2]
-    python benchmarks/plant_doe.py fit --out DIR [--iters 60] [--lr 0.03] [--params START.json]
+    python benchmarks/plant_doe.py fit --out DIR [--iters 60] [--lr 0.03] [--params START.json] [--fix NAME ...]
     python benchmarks/plant_doe.py score --out DIR [--params FILE.json | --before] [--label NAME]
     python benchmarks/plant_doe.py kpis --out DIR [--params FILE.json]
 
@@ -153,7 +153,8 @@ def load_runs(out: Path, role: str | None = None) -> dict:
 
 
 #: The plant before the loop's imbalance was modelled (jbc 2026-12-16): the trace-fitted multipliers
-#: and a loop that conserves energy; ``score --before`` scores it.
+#: and a loop that conserves energy; ``score --before`` scores it. Exact up to commit c9141c2; since
+#: then the slabs between floors couple the mass nodes (they coupled the air nodes), so it is close.
 BEFORE = {"infiltration": 0.9307, "window_u": 0.9286, "f_shade": 1.2053, "fan_coil_ua": 0.8463,
           "mass_capacity": 1.9957, "air_mass_coupling": 0.5057, "ground_c": 0.8452, "ground_h": 1.4948,
           "loop_loss": 0.0, "loop_gain": 0.0}
@@ -167,10 +168,11 @@ def base_params():
     return P._base().replace(pv=pv.ENERGYPLUS_PV)
 
 
-def fit(out: Path, iters: int, lr: float, initial: dict | None = None) -> dict:
-    """Calibrate every multiplier on the ``fit`` runs together; write ``fit.json``.
+def fit(out: Path, iters: int, lr: float, initial: dict | None = None, fixed: tuple[str, ...] = ()) -> dict:
+    """Calibrate the multipliers on the ``fit`` runs together; write ``fit.json``.
 
-    Starts from ``initial`` (multipliers by name; default the shipped ``FITTED``).
+    Starts from ``initial`` (multipliers by name; default the shipped
+    ``FITTED``); ``fixed`` names keep their starting value.
     """
     from jbc.experiments import calibration as cal
     from jbc.sims.plant import params as P
@@ -180,12 +182,16 @@ def fit(out: Path, iters: int, lr: float, initial: dict | None = None) -> dict:
         raise SystemExit(f"no fit runs in {out}; run `generate` first")
     refs = [r for _, r, _ in runs.values()]
     weathers = [w for _, _, w in runs.values()]
-    print(f"fitting {len(cal.MULTIPLIERS)} multipliers on {len(refs)} runs of {DAYS} days ({iters} Adam steps)")
+    start = dict(initial or P.FITTED)
+    names = tuple(n for n in cal.MULTIPLIERS if n not in fixed)
+    base = P.scale(base_params(), {n: start[n] for n in fixed})
+    print(f"fitting {len(names)} multipliers on {len(refs)} runs of {DAYS} days ({iters} Adam steps)"
+          + (f"; fixed: {', '.join(f'{n} {start[n]:g}' for n in fixed)}" if fixed else ""))
     # The borehole temperature implied by EnergyPlus' COP is a noisy proxy (stale node temperatures
     # around the compressor's starts): 1 K, not the trace fit's 0.3 K, so it does not outweigh the rest.
-    res = cal.calibrate(base_params(), refs, weathers, initial=initial or P.FITTED, steps=iters, learning_rate=lr,
-                        scales=cal.LossScales(source_k=1.0), progress=True)
-    factors = {n: round(float(np.exp(v)), 4) for n, v in res.theta.items()}
+    res = cal.calibrate(base, refs, weathers, names=names, initial={n: start[n] for n in names}, steps=iters,
+                        learning_rate=lr, scales=cal.LossScales(source_k=1.0), progress=True)
+    factors = {**{n: start[n] for n in fixed}, **{n: round(float(np.exp(v)), 4) for n, v in res.theta.items()}}
     record = {"multipliers": factors, "runs": list(runs), "iters": iters, "lr": lr,
               "loss": [float(x) for x in res.loss_history], "wall_time_s": res.wall_time_s,
               "terms": {t: [float(x) for x in v] for t, v in res.term_history.items()}}
@@ -273,6 +279,8 @@ def main(argv=None) -> None:
     ap.add_argument("--iters", type=int, default=60)
     ap.add_argument("--lr", type=float, default=0.03)
     ap.add_argument("--params", type=Path, help="a fit.json: the multipliers to score, or to start the fit from")
+    ap.add_argument("--fix", nargs="*", default=(), choices=None, metavar="NAME",
+                    help="fit: multipliers to hold at their starting value")
     ap.add_argument("--before", action="store_true", help="score the plant before the loop imbalance (BEFORE)")
     ap.add_argument("--label", default=None)
     args = ap.parse_args(argv)
@@ -284,7 +292,8 @@ def main(argv=None) -> None:
     elif args.command == "kpis":
         kpis(args.out, json.loads(args.params.read_text())["multipliers"] if args.params else None)
     elif args.command == "fit":
-        fit(args.out, args.iters, args.lr, json.loads(args.params.read_text())["multipliers"] if args.params else None)
+        fit(args.out, args.iters, args.lr, json.loads(args.params.read_text())["multipliers"] if args.params else None,
+            tuple(args.fix))
     else:
         if args.before:
             factors, label = BEFORE, "before: trace-fitted multipliers, a conserving loop"

@@ -182,3 +182,22 @@ def test_source_temperature_from_cop_inverts_the_heat_pump_curves():
     t, ok = jax.jit(cal.source_temperature_from_cop)(hp, q * 1e-3, p_kw, t_ret, running)
     np.testing.assert_array_equal(np.asarray(ok), [True, True, True, False, False])
     assert_allclose(t[:3], t_src[:3], rtol=1e-10)
+
+
+@pytest.mark.parametrize("name, field", [
+    ("infiltration", ("envelope", "h_inf_w_per_k")), ("window_u", ("envelope", "h_win_w_per_k")),
+    ("f_shade", ("envelope", "f_shade")), ("fan_coil_ua", ("fan_coils", "ua_w_per_k")),
+    ("mass_capacity", ("envelope", "c_mass_j_per_k")), ("air_mass_coupling", ("envelope", "h_air_mass_w_per_k")),
+    ("ground_c", ("ground", "c_j_per_k")), ("ground_h", ("ground", "h_w_per_k")),
+    ("roof_u", ("envelope", "h_roof_w_per_k")), ("exposed_floor_u", ("envelope", "h_exposed_floor_w_per_k")),
+    ("interfloor_u", ("envelope", "h_floor_w_per_k")), ("ground_t", ("ground", "t_undisturbed_c")),
+    ("loop_loss", ("loop", "hp_heat_lost")), ("loop_gain", ("loop", "imbalance_gain_w"))])
+def test_each_multiplier_scales_its_field_and_nothing_else(name, field):
+    assert set(cal.MULTIPLIERS) == set(plant.params.FITTED)
+    base = plant.energyplus_params()
+    scaled = cal.apply_multipliers(base, {name: jnp.log(2.0)})
+    part, leaf = field
+    assert_allclose(getattr(getattr(scaled, part), leaf), 2.0 * getattr(getattr(base, part), leaf), rtol=1e-12)
+    changed = [p for p, (a, b) in zip(jax.tree_util.tree_leaves_with_path(base), zip(
+        jax.tree_util.tree_leaves(base), jax.tree_util.tree_leaves(scaled))) if not np.array_equal(a, b)]
+    assert len(changed) == 1, (name, [jax.tree_util.keystr(k) for k, _ in changed])

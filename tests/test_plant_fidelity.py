@@ -24,11 +24,13 @@ def rb20_trace_run(energym_dir):
 
 def test_matches_energyplus_rb20_feb_mar(rb20_trace_run):
     m = rb20_trace_run
-    # the targets: zone MAE <= 0.5 K each, mean powers within 10 %, supply MAE <= 2 K
-    assert np.all(m["zone_mae_k"] <= 0.5), m["zone_mae_k"]
-    assert abs(m["p_th_rel"]) <= 0.10, (m["p_th_kw"], m["p_th_ep_kw"])
-    assert abs(m["grid_rel"]) <= 0.10, (m["grid_kw"], m["grid_ep_kw"])
-    assert m["supply_mae_k"] <= 2.0
+    # measured with the DoE fit (BENCHMARKS.md): zone MAE 0.19-0.21 K, P_th -0.1 %, grid -1.6 %, supply
+    # MAE 1.32 K, daily P_th error slope 0.07 kW/K over the 59 days; bounds with a margin for numerics
+    assert np.all(m["zone_mae_k"] <= 0.3), m["zone_mae_k"]
+    assert abs(m["p_th_rel"]) <= 0.03, (m["p_th_kw"], m["p_th_ep_kw"])
+    assert abs(m["grid_rel"]) <= 0.03, (m["grid_kw"], m["grid_ep_kw"])
+    assert m["supply_mae_k"] <= 1.6
+    assert abs(m["p_th_slope_kw_per_k"]) <= 0.1
 
 
 @pytest.fixture(scope="module")

@@ -160,3 +160,20 @@ def test_hysteresis_makes_the_heat_pump_cycle(params):
     assert 0.0 < on.mean() < en.mean()  # the compressor runs a fraction of the enabled time
     fc = np.asarray(traj["q_fc_1"])[96:]
     assert np.sum(np.abs(np.diff((fc > 1e-6).astype(int)))) >= 6  # the zone thermostat cycles too
+
+
+def test_the_loop_imbalance_gain_never_heats_the_loop_past_its_setpoint(params):
+    lp, dt = params.loop, 180.0
+    # no draw, loop 0.5 K below setpoint (2.4 kW short after the pump's heat): the gain covers it,
+    # the compressor stays off
+    f, t_new, _, _, q_pump, q_imb = heatpump.dispatch(lp, 49.5, 1.0, 30e3, 0.0, 0.0, 50.0, dt)
+    assert float(f) == 0.0 and float(t_new) == pytest.approx(50.0, abs=1e-9)
+    assert 0.0 < float(q_imb) < float(lp.imbalance_gain_w)
+    # loop above its setpoint: no gain, no compressor, it just keeps its heat (plus the pump's)
+    f, t_new, _, _, q_pump, q_imb = heatpump.dispatch(lp, 51.0, 1.0, 30e3, 0.0, 0.0, 50.0, dt)
+    assert float(f) == 0.0 and float(q_imb) == 0.0 and float(t_new) > 51.0
+    # a large draw: the full gain, then the compressor, whose lost share is booked
+    g, k = 1000.0, 1000.0 * 30.0  # 20 kW at a 50 degC supply
+    f, t_new, _, _, q_pump, q_imb = heatpump.dispatch(lp, 50.0, 1.0, 30e3, g, k, 50.0, dt)
+    assert 0.0 < float(f) <= 1.0
+    assert float(q_imb) == pytest.approx(float(lp.imbalance_gain_w) - float(lp.hp_heat_lost) * float(f) * 30e3)

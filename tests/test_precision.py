@@ -64,9 +64,9 @@ def kpis():
 
 
 # One day of hysteresis: float32 rounding flips a few thermostat and compressor decisions, which moves
-# the day's thermal power by about 1 % (1.05 % measured with the loop's imbalance modelled); the
-# 59-day README run agrees far closer (BENCHMARKS.md).
-@pytest.mark.parametrize("kpi, rel", [("grid_exchange_kw", 0.01), ("thermal_kw", 0.02), ("electricity_kwh", 0.01),
+# the day's thermal power and electricity by 1-1.5 % (measured with the loop's imbalance modelled);
+# over 14 days of RB 19 the two precisions agree to 0.16 % (thermal) and 0.13 % (electricity).
+@pytest.mark.parametrize("kpi, rel", [("grid_exchange_kw", 0.01), ("thermal_kw", 0.02), ("electricity_kwh", 0.02),
                                       ("pv_kwh", 0.01), ("comfort_violation_k", 0.03), ("discomfort_kh", 0.03)])
 def test_closed_loop_kpis_agree(kpis, kpi, rel):
     k32, k64 = kpis

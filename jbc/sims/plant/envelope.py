@@ -14,8 +14,8 @@ to rounding, which is how the plant keeps its energy books.
 
 Couplings: air-outdoor (infiltration, glazing), mass-outdoor (facades, roof,
 the slab over outdoor air), air-mass per zone, day-night partition per apartment (air-air)
-and the slab between a zone and the one above (air-air; its capacity sits in
-the mass nodes).
+and the slab between a zone and the one above (mass-mass: each half of the
+heavy slab sits in its zone's mass node, so heat crosses it through both).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ N_NODES = 2 * N_ZONES
 
 # Index pairs of the internal couplings (node indices into x).
 _DAY_NIGHT = np.array([(2 * i, 2 * i + 1) for i in range(4)])
-_FLOOR = np.array([(j, j + 2) for j in range(6)])
+_FLOOR = np.array([(N_ZONES + j, N_ZONES + j + 2) for j in range(6)])  # mass node to the mass node above
 _AIR_MASS = np.array([(j, N_ZONES + j) for j in range(N_ZONES)])
 
 

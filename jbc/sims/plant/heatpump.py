@@ -19,10 +19,11 @@ water (one node, capacity ``C``) with backward Euler over ``dt``::
 where ``g T_s - k`` is the total draw of the fan coils and tank coils
 (linear in the supply temperature ``T_s``), ``dT_cap = Q_cap / (m c_p)``
 the rise across the condenser at full load, and ``- eta f Q_cap + G_imb``
-(``G_imb`` while the pump runs) the imbalance of EnergyPlus' own book of
-this loop (`jbc.sims.plant.params.LoopParams`; 0 for a conserving loop).
-``f`` solves the equation with ``T' = setpoint`` and is clipped to
-``[0, enabled]``.
+(up to ``G_max`` while the pump runs) the imbalance of EnergyPlus' own book
+of this loop (`jbc.sims.plant.params.LoopParams`; 0 for a conserving loop).
+With ``T' = setpoint`` the equation gives the heat the loop needs; ``G_imb``
+covers it first (between 0 and ``G_max``: it never heats the loop past the
+setpoint), then the compressor: ``f`` is clipped to ``[0, enabled]``.
 
 **Borehole field**: one slow node ``T_g`` relaxing to the undisturbed
 ground temperature and cooled by the extraction ``f (Q_cap - P_full)``;
@@ -73,18 +74,20 @@ def dispatch(loop: LoopParams, t_loop, enabled, q_cap_w, g_w_per_k, k_w, sp_hp, 
       compressor fraction in ``[0, enabled]``; the loop temperature at the
       end of the step; the mean supply temperature over the step; the loop
       pump's electric power and the heat it puts into the water; the
-      imbalance flow into the loop ``G_imb enabled - eta f Q_cap``.
+      imbalance flow into the loop ``G_imb - eta f Q_cap``.
     """
     m_cp = loop.flow_kg_s * CP_WATER
     dT = q_cap_w / m_cp
     cdt = loop.c_j_per_k / dt
     p_pump = enabled * loop.pump_w
     q_pump = p_pump * loop.pump_heat
-    q_gain = enabled * loop.imbalance_gain_w
     q_eff = (1.0 - loop.hp_heat_lost) * q_cap_w
+    # heat the loop needs to end the step at the setpoint without the compressor; the imbalance's
+    # gain covers it first, up to its size (it never heats the loop past the setpoint), then the compressor
+    need = (cdt + g_w_per_k) * sp_hp - cdt * t_loop - q_pump - k_w
+    q_gain = jnp.clip(need, 0.0, enabled * loop.imbalance_gain_w)
     den = jnp.maximum(q_eff - g_w_per_k * dT, 1.0)
-    f_star = ((cdt + g_w_per_k) * sp_hp - cdt * t_loop - q_pump - q_gain - k_w) / den
-    f = jnp.clip(f_star, 0.0, enabled)
+    f = jnp.clip((need - q_gain) / den, 0.0, enabled)
     t_new = (cdt * t_loop + f * (q_eff - g_w_per_k * dT) + q_pump + q_gain + k_w) / (cdt + g_w_per_k)
     return f, t_new, t_new + f * dT, p_pump, q_pump, q_gain - loop.hp_heat_lost * f * q_cap_w
 

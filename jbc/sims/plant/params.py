@@ -14,13 +14,14 @@ sets works); structural options are static fields.
 Fitted values (`FITTED`, multipliers applied by `default_params` to the IDF
 values documented on each field, fitted on a design of 24 EnergyPlus runs
 from winter to summer in four climates, ``benchmarks/plant_doe.py``):
-infiltration x 1.01, window U x 0.94, shading factor x 1.54, fan-coil UA x
-0.86, mass capacity x 2.53, air-mass coupling x 0.35, borehole capacity x
-0.80 and conductance x 1.19, undisturbed ground x 1.127 (15.1 degC),
-roof U x 1.39, the slab over outdoor air x 0.45, the slabs between floors
-x 0.18, and the loop's EnergyPlus imbalance as measured (x 1.00). The
-held-out runs of that design (other months, controllers, seeds and a
--4.5 K climate) and the tables before and after are in BENCHMARKS.md.
+infiltration x 1.01, window U x 0.92, shading factor x 1.55, fan-coil UA x
+0.85, mass capacity x 2.58, air-mass coupling x 0.36, borehole capacity x
+0.83 and conductance x 1.18, undisturbed ground x 1.127 (15.1 degC), roof U
+x 1.59, the slab over outdoor air x 0.42, the slabs between floors x 1.94
+(mass node to mass node, without the air films), and the loop's
+EnergyPlus imbalance x 1.02 / 1.05 (share lost / gain). The held-out runs
+of that design (other months, controllers, seeds and a -4.5 K climate) and
+the tables before and after are in BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -87,8 +88,9 @@ class EnvelopeParams(Struct):
       h_air_mass_w_per_k: air-to-mass convection ``[8]`` [CAL 18 W/K per m2 floor].
       h_day_night_w_per_k: day-night partition per apartment ``[4]`` [IDF
         ``PARTITIONS`` 27 m2, U 1.87 with films].
-      h_floor_w_per_k: slab between zone ``j`` and ``j + 2`` (the zone above)
-        ``[6]`` [IDF ``SLAB_INT`` U 1.91 with films x 57.65 / 46.64 m2].
+      h_floor_w_per_k: slab between zone ``j`` and ``j + 2`` (the zone above),
+        mass node to mass node ``[6]`` [IDF ``SLAB_INT`` U 1.91 with films x
+        57.65 / 46.64 m2].
       window_area_m2: ``[8]`` [IDF: day zones 9.72 m2 facing west, night 11.17 m2 north].
       window_azimuth_deg: ``[8]`` 270 (W) for day zones, 0 (N) for night zones [IDF].
       shgc: solar heat gain coefficient [IDF ``SimpleGlazingSystem`` 0.79].
@@ -189,13 +191,15 @@ class LoopParams(Struct):
         not close. Its output variables give, over 14-day runs from winter
         to summer and from 3 to 22 degC mean outdoor temperature,
         ``q_hp + q_loop_pump - q_coils - q_tanks = hp_heat_lost q_hp -
-        imbalance_gain_w [pump on]`` (0.42 and 4.4 kW by least squares on 18
-        runs, 0.2 kW rms; ``benchmarks/plant_doe.py``): the loop loses a share
+        imbalance_gain_w [pump on]`` (0.42 and 4.4 kW by least squares on the
+        40 runs of ``benchmarks/plant_doe.py``, 0.2 kW rms): the loop loses a share
         of the heat pump's heat and gains heat while its pump runs, neither
         of which reaches a zone, a tank or a meter. The plant books the same
         flow (``q_loop_imbalance``) so that its heat pump runs as long as
-        EnergyPlus' does for the same heat to the zones; set both to 0 for a
-        loop that conserves energy. [EnergyPlus books, then FIT]
+        EnergyPlus' does for the same heat to the zones; the gain is at most
+        ``imbalance_gain_w`` and never heats the loop past its setpoint
+        (`jbc.sims.plant.heatpump.dispatch`). Set both to 0 for a loop that
+        conserves energy. [EnergyPlus books, then FIT]
     """
 
     c_j_per_k: jax.Array
@@ -412,22 +416,22 @@ def energyplus_params() -> PlantParams:
 #: Multipliers on the IDF values (and on the loop's EnergyPlus imbalance) found by
 #: ``benchmarks/plant_doe.py fit`` [FIT]: the 24 fitted EnergyPlus runs of its design (14 days in
 #: January, March and July, IWEC and shifted by -6, -3 and +3 K, RB 20 and random controls) together,
-#: Adam, 100 iterations, lr 0.03, switching relaxed to 0.2 K, from the earlier trace fit.
+#: Adam, 100 iterations, lr 0.03, switching relaxed to 0.2 K.
 FITTED = {
-    "infiltration": 1.0095,
-    "window_u": 0.9405,
-    "f_shade": 1.5358,
-    "fan_coil_ua": 0.8647,
-    "mass_capacity": 2.5305,
-    "air_mass_coupling": 0.347,
-    "ground_c": 0.7999,
-    "ground_h": 1.1855,
-    "roof_u": 1.3935,
-    "exposed_floor_u": 0.4488,
-    "interfloor_u": 0.1832,
-    "ground_t": 1.1272,
-    "loop_loss": 0.9992,
-    "loop_gain": 0.9961,
+    "infiltration": 1.0076,
+    "window_u": 0.9152,
+    "f_shade": 1.5461,
+    "fan_coil_ua": 0.8513,
+    "mass_capacity": 2.584,
+    "air_mass_coupling": 0.3555,
+    "ground_c": 0.8314,
+    "ground_h": 1.1786,
+    "roof_u": 1.5905,
+    "exposed_floor_u": 0.424,
+    "interfloor_u": 1.9378,
+    "ground_t": 1.1266,
+    "loop_loss": 1.0235,
+    "loop_gain": 1.0501,
 }
 
 

@@ -183,8 +183,12 @@ def test_daily_error_slope_and_its_figure(tmp_path):
     assert_allclose(t, daily_t, rtol=1e-12)
     assert np.isnan(daily_error_slope(cand.isel(0, 192), ref.isel(0, 192))[0])
     path = tmp_path / "slope.png"
-    plot_error_against_outdoor({"rb20": (cand, ref), "short": (cand.isel(0, 192), ref.isel(0, 192))}, path)
+    fig = plot_error_against_outdoor({"rb20": (cand, ref), "short": (cand.isel(0, 192), ref.isel(0, 192))}, path)
     assert path.stat().st_size > 10_000
+    ax = fig.axes[0]
+    texts = [t.get_text() for t in ax.get_legend().get_texts()] + [ax.get_ylabel(), ax.get_title()]
+    assert "rb20: slope +0.300 kW/K" in texts[0] and "too few days" in texts[1]
+    assert not any(RAW_NAME.search(t) for t in texts), texts
 
 
 def test_energy_book_table_lists_every_term_for_both_plants():

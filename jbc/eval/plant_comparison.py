@@ -72,10 +72,12 @@ def plot_error_against_outdoor(runs: dict, path, *, channel: str = "p_th", title
 
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
+    unit = next(iter(runs.values()))[1].units[next(iter(runs.values()))[1].index(channel)]
     for i, (name, (cand, ref)) in enumerate(runs.items()):
         slope, t, e = daily_error_slope(cand, ref, channel)
         ax.scatter(t, e, color=f"C{i % 10}", s=18)
-        label = f"{name}: slope {slope:+.3f} per K" if np.isfinite(slope) else f"{name}: too few days for a slope"
+        label = (f"{name}: slope {slope:+.3f} {unit}/K" if np.isfinite(slope)
+                 else f"{name}: too few days for a slope")
         if np.isfinite(slope):
             c = np.polyfit(t, e, 1)
             x = np.array([t.min(), t.max()])
@@ -84,8 +86,7 @@ def plot_error_against_outdoor(runs: dict, path, *, channel: str = "p_th", title
             ax.scatter([], [], color=f"C{i % 10}", label=label)
     ax.axhline(0.0, color="k", lw=0.6)
     ax.set_xlabel("daily mean outdoor temperature (degC)")
-    unit = ref.units[ref.index(channel)]
-    ax.set_ylabel(f"daily mean {channel}: {names[0]} - {names[1]} ({unit})")
+    ax.set_ylabel(f"daily mean error, {names[0]} - {names[1]} ({unit})")
     ax.set_title(title or f"{channel_label(channel, unit='')}: daily error against outdoor temperature", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")

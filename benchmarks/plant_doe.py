@@ -122,13 +122,27 @@ def _generate_one(run: Run, out: str) -> str:
     return run.name
 
 
+def _readable(path: Path) -> bool:
+    """Whether ``path`` holds a run that reads back whole (a truncated or corrupt file is run again)."""
+    from jbc.signals import Trajectory
+
+    if not path.is_file():
+        return False
+    try:
+        Trajectory.from_hdf5(path)
+    except (ValueError, OSError) as err:
+        print(f"{path.name}: unreadable ({err}); running it again")
+        return False
+    return True
+
+
 def generate(out: Path, jobs: int) -> None:
     from tqdm.auto import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
     for shift in sorted({r.shift_k for r in DESIGN}):  # written once, before the workers read them
         weather_file(out, shift)
-    todo = [r for r in DESIGN if not (out / f"{r.name}.h5").is_file()]
+    todo = [r for r in DESIGN if not _readable(out / f"{r.name}.h5")]
     print(f"{len(DESIGN) - len(todo)} of {len(DESIGN)} runs present; running {len(todo)} with {jobs} workers")
     # spawned workers: the parent has imported JAX, which does not survive a fork
     with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool, tqdm(total=len(todo), unit="run", desc="EnergyPlus") as bar:

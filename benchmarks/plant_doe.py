@@ -145,7 +145,9 @@ def generate(out: Path, jobs: int) -> None:
     todo = [r for r in DESIGN if not _readable(out / f"{r.name}.h5")]
     print(f"{len(DESIGN) - len(todo)} of {len(DESIGN)} runs present; running {len(todo)} with {jobs} workers")
     # spawned workers: the parent has imported JAX, which does not survive a fork
-    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool, tqdm(total=len(todo), unit="run", desc="EnergyPlus") as bar:
+    spawn = multiprocessing.get_context("spawn")
+    bar = tqdm(total=len(todo), unit="run", desc="EnergyPlus")
+    with ProcessPoolExecutor(jobs, mp_context=spawn) as pool, bar:
         for name in pool.map(_generate_one, todo, [str(out)] * len(todo)):
             bar.update(1)
             bar.set_postfix_str(name)

@@ -36,9 +36,10 @@ class StepOut(Struct):
     now), ``t_supply`` (mean over the step), ``t_return``, ``t_loop`` (end),
     ``t_tank [4, 4]``, ``q_coil_w``, ``q_heater_w``, ``p_heater_w``,
     ``q_dhw_w``, ``q_loss_w``, ``p_dhw_pump_w``, ``p_loop_pump_w``,
-    ``q_pump_heat_w``, ``q_imbalance_w`` (EnergyPlus' loop imbalance), ``p_borehole_w``, ``q_ground_w`` (from the far field),
-    ``t_source``, ``q_envelope_w`` (from outdoors through the envelope), and
-    the drivers' ``p_other_kw``, ``p_pv_kw``, ``q_solar_w``, ``q_int_w``.
+    ``q_pump_heat_w``, ``q_imbalance_w`` (EnergyPlus' loop imbalance),
+    ``p_borehole_w``, ``q_ground_w`` (from the far field), ``t_source``,
+    ``q_envelope_w`` (from outdoors through the envelope), and the drivers'
+    ``p_other_kw``, ``p_pv_kw``, ``q_solar_w``, ``q_int_w``.
     """
 
     t_air: jax.Array

@@ -76,7 +76,7 @@ def test_short_run_matches_the_trace(short_run, trace):
     assert grid.mean() == pytest.approx(grid_ep.mean(), rel=0.08)
     assert v[:, IX["p_pv"]].mean() == pytest.approx(c["Fa_Pw_Prod"][:n].mean() * 1e-3, rel=1e-3)
     unmapped = {k for k in PLANT_CHANNELS if np.isnan(v[:, IX[k]]).all()}
-    assert unmapped == {"hp_on_frac", "hp_cop", "t_loop", "t_source", "q_loop_imbalance", "heat_in", "heat_through"}
+    assert unmapped == {"hp_on_frac", "hp_cop", "q_loop_imbalance", "heat_in", "heat_through"}
 
 
 def test_upgraded_model_runs_like_the_shipped_v25(short_run, energym_dir, iwec_epw, trace):

@@ -96,15 +96,10 @@ def weather_file(out: Path, shift_k: float) -> Path:
 
 def run_controls(run: Run, weather) -> tuple[np.ndarray, float]:
     """The run's controls ``[DAYS * 96, 9]`` and its start (UTC POSIX s)."""
-    from jbc import calendar
-    from jbc.experiments.plant_comparison import comparison_controls
-    from jbc.sims import plant
+    from jbc.experiments.plant_comparison import comparison_controls, comparison_period
 
-    off = float(weather.location.utc_offset_h)
-    t0 = calendar.parse_local_time(run.start, year=calendar.year_of(float(weather.start_s), off), utc_offset_h=off,
-                                   field="start")
     n = DAYS * 96
-    t_out = np.asarray(plant.make_drivers(plant.energyplus_params(), weather.between(t0, t0 + n * 900.0)).t_out)
+    t0, t_out = comparison_period(weather, run.start, n)
     return comparison_controls(run.controls, t_out, n, seed=run.seed), t0
 
 
@@ -252,11 +247,9 @@ def kpis(out: Path, factors: dict | None) -> None:
     Both plants get each controller's open-loop setpoints (they depend only on the outdoor
     temperature), warm up on the first day, and are scored with `jbc.eval.kpi.control_kpis`.
     """
-    from jbc import calendar
-    from jbc.control.rule_based import RULE_BASED, open_loop_controls
     from jbc.eval.kpi import control_kpis
     from jbc.eval.tables import format_table
-    from jbc.sims import plant
+    from jbc.experiments.plant_comparison import comparison_controls, comparison_period
     from jbc.sims.energyplus import EnergyPlusPlant
     from jbc.sims.plant import fidelity
     from jbc.sims.plant import params as P
@@ -265,14 +258,11 @@ def kpis(out: Path, factors: dict | None) -> None:
 
     params = P.scale(base_params(), P.FITTED if factors is None else factors)
     w = read_epw(IWEC)
-    off = float(w.location.utc_offset_h)
-    t0 = calendar.parse_local_time("02-01", year=calendar.year_of(float(w.start_s), off), utc_offset_h=off,
-                                   field="start")
     n = KPI_DAYS * 96
-    t_out = np.asarray(plant.make_drivers(plant.energyplus_params(), w.between(t0, t0 + n * 900.0)).t_out)
+    t0, t_out = comparison_period(w, "02-01", n)
     body = []
     for name in ("rb19", "rb19_5", "rb20", "rb21"):
-        u = np.asarray(open_loop_controls(RULE_BASED[name], t_out, plant.SUBSTEPS))[:n]
+        u = comparison_controls(name, t_out, n)
         path = out / f"kpi_{name}_energyplus.h5"
         if not path.is_file():
             with EnergyPlusPlant(IDF) as ep:

@@ -177,3 +177,8 @@ def test_the_loop_imbalance_gain_never_heats_the_loop_past_its_setpoint(params):
     f, t_new, _, _, q_pump, q_imb = heatpump.dispatch(lp, 50.0, 1.0, 30e3, g, k, 50.0, dt)
     assert 0.0 < float(f) <= 1.0
     assert float(q_imb) == pytest.approx(float(lp.imbalance_gain_w) - float(lp.hp_heat_lost) * float(f) * 30e3)
+
+
+def test_a_loop_that_loses_all_the_heat_pumps_heat_is_refused(params):
+    with pytest.raises(ValueError, match="LoopParams.hp_heat_lost: expected a share in"):
+        params.loop.replace(hp_heat_lost=params.loop.hp_heat_lost * 0.0 + 1.0)

@@ -37,16 +37,17 @@ PUBLIC = {
     ],
     "jbc.experiments": [
         "CONTROL_SETS", "CalibrationResult", "ControllerRuns", "Dataset", "Identified", "LossScales", "MULTIPLIERS",
-        "PAPER_LSSNL", "apply_multipliers", "calibrate", "compare_plants", "comparison_controls", "evaluate_files",
+        "PAPER_LSSNL", "apply_multipliers", "calibrate", "compare_plants", "comparison_controls", "comparison_period",
+        "evaluate_files",
         "generate", "identify_lss_nl", "load_dataset", "log_multipliers", "lssnl_training_set",
         "neural_training_set", "run_controllers", "save_dataset", "score_runs", "test_set",
     ],
     "jbc.eval": [
         "COMFORT_BAND_C", "ControlKPIs", "ForecastErrors", "WINDOWS", "control_kpis", "control_kpis_from_arrays",
-        "evaluate_models", "forecast_errors", "forecast_windows", "format_comparison_table",
+        "evaluate_models", "forecast_errors", "forecast_windows", "format_comparison_table", "format_energy_book",
         "format_forecast_table", "format_kpi_table", "format_monthly_summary", "format_table", "monthly_summary",
-        "plot_closed_loop", "plot_comparison", "plot_controller_comparison", "plot_error_distributions",
-        "plot_weather", "smrae", "with_kpi_legend",
+        "plot_closed_loop", "plot_comparison", "plot_controller_comparison", "plot_error_against_outdoor",
+        "plot_error_distributions", "plot_weather", "smrae", "with_kpi_legend",
     ],
 }
 

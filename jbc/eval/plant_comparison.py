@@ -72,18 +72,17 @@ def plot_error_against_outdoor(runs: dict, path, *, channel: str = "p_th", title
 
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
-    unit = next(iter(runs.values()))[1].units[next(iter(runs.values()))[1].index(channel)]
+    first_ref = next(iter(runs.values()))[1]
+    unit = first_ref.units[first_ref.index(channel)]
     for i, (name, (cand, ref)) in enumerate(runs.items()):
         slope, t, e = daily_error_slope(cand, ref, channel)
         ax.scatter(t, e, color=f"C{i % 10}", s=18)
-        label = (f"{name}: slope {slope:+.3f} {unit}/K" if np.isfinite(slope)
-                 else f"{name}: too few days for a slope")
-        if np.isfinite(slope):
-            c = np.polyfit(t, e, 1)
+        if np.isfinite(slope):  # the least-squares line passes through the points' mean
             x = np.array([t.min(), t.max()])
-            ax.plot(x, np.polyval(c, x), color=f"C{i % 10}", lw=1.2, label=label)
+            ax.plot(x, e.mean() + slope * (x - t.mean()), color=f"C{i % 10}", lw=1.2,
+                    label=f"{name}: slope {slope:+.3f} {unit}/K")
         else:
-            ax.scatter([], [], color=f"C{i % 10}", label=label)
+            ax.scatter([], [], color=f"C{i % 10}", label=f"{name}: too few days for a slope")
     ax.axhline(0.0, color="k", lw=0.6)
     ax.set_xlabel("daily mean outdoor temperature (degC)")
     ax.set_ylabel(f"daily mean error, {names[0]} - {names[1]} ({unit})")

@@ -24,7 +24,7 @@ from jbc.experiments.datasets import (
     test_set,
 )
 from jbc.experiments.identification import PAPER_LSSNL, Identified, evaluate_files, identify_lss_nl
-from jbc.experiments.plant_comparison import CONTROL_SETS, compare_plants, comparison_controls
+from jbc.experiments.plant_comparison import CONTROL_SETS, compare_plants, comparison_controls, comparison_period
 
 
 __all__ = [
@@ -40,6 +40,7 @@ __all__ = [
     "calibrate",
     "compare_plants",
     "comparison_controls",
+    "comparison_period",
     "evaluate_files",
     "generate",
     "identify_lss_nl",

@@ -26,7 +26,7 @@ from jbc.sims.plant.fidelity import plant_errors
 from jbc.sims.plant.jax_plant import as_weather
 from jbc.sims.weather import Weather
 
-__all__ = ["CONTROL_SETS", "compare_plants", "comparison_controls"]
+__all__ = ["CONTROL_SETS", "compare_plants", "comparison_controls", "comparison_period"]
 
 CONTROL_SETS = ("rb19", "rb19_5", "rb20", "rb21", "random")
 
@@ -42,6 +42,20 @@ def comparison_controls(name: str, t_out, n_blocks: int, *, seed: int = 0, subst
     if name not in RULE_BASED:
         raise ValueError(f"control set {name!r}: expected one of {CONTROL_SETS}")
     return np.asarray(open_loop_controls(RULE_BASED[name], t_out, substeps))[:n_blocks]
+
+
+def comparison_period(weather, start: str, n_blocks: int) -> tuple[float, np.ndarray]:
+    """The start (UTC POSIX s) of the local day ``start`` (MM-DD) in ``weather``'s year and the outdoor
+    temperature per plant step over the ``n_blocks`` blocks from it (what `comparison_controls` reads).
+
+    ``weather``: a `jbc.sims.weather.Weather` or an EPW path.
+    """
+    w = as_weather(weather)
+    off = float(w.location.utc_offset_h)
+    t0 = calendar.parse_local_time(start, year=calendar.year_of(float(w.start_s), off), utc_offset_h=off,
+                                   field="start")
+    w = w.between(t0, t0 + n_blocks * jplant.CONTROL_STEP_S)
+    return t0, np.asarray(jplant.make_drivers(jplant.energyplus_params(), w).t_out)
 
 
 def compare_plants(reference: Plant, candidate: Plant, weather, *, start: str = "02-01", days: int = 14,
@@ -72,13 +86,8 @@ def compare_plants(reference: Plant, candidate: Plant, weather, *, start: str = 
     bad = [s for s in control_sets if s not in CONTROL_SETS]
     if bad or not control_sets:
         raise ValueError(f"control_sets: expected a non-empty subset of {CONTROL_SETS}, got {tuple(control_sets)}")
-    w = as_weather(weather)
-    off = float(w.location.utc_offset_h)
-    t0 = calendar.parse_local_time(start, year=calendar.year_of(float(w.start_s), off), utc_offset_h=off,
-                                   field="start")
     n = int(days) * 96
-    t_out = np.asarray(jplant.make_drivers(jplant.energyplus_params(), w.between(t0, t0 + n * jplant.CONTROL_STEP_S)
-                                           ).t_out)
+    t0, t_out = comparison_period(weather, start, n)
     out = Path(out) if out is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -149,8 +149,8 @@ def energy_book(traj) -> dict:
 
     ``loop_residual = q_hp + q_loop_pump - q_coils - q_tanks``: the heat the
     heating loop takes in and does not deliver to the zones or the tanks
-    (its storage change plus whatever else the plant books there; 0 for the
-    JAX plant over a run that ends where it began).
+    (its storage change plus whatever else the plant books there: for the
+    JAX plant ``-q_loop_imbalance``, 0 with a conserving loop).
     """
     have = set(traj.channels)
     out = {n: float(np.mean(np.asarray(traj[n]))) if n in have else float("nan") for n in BOOK_TERMS}

@@ -147,6 +147,7 @@ def block_values(u_c, d: Drivers, o: StepOut) -> jax.Array:
     mean = lambda x: jnp.mean(x, axis=0)  # noqa: E731
     tank_nodes = jnp.stack([o.t_tank[-1][:, n] for _, n in _TANK_NODES], axis=1).reshape(-1)
     flows = mean(o.boundary_flows_w())
+    q_source = mean(o.q_hp_w - o.p_hp_w)  # the source side's heat; the borehole node gives the same
     parts = [u_c, jnp.stack([mean(d.ghi), d.t_out[-1], d.rh[-1]]), o.t_air[-1],
              jnp.stack([mean(o.p_th_kw), mean(o.p_other_kw), mean(o.p_pv_kw), mean(o.p_el_kw),
                         mean(o.hp_frac), mean(o.hp_enabled), mean(o.cop), mean(o.q_hp_w) * 1e-3,
@@ -156,8 +157,7 @@ def block_values(u_c, d: Drivers, o: StepOut) -> jax.Array:
                         jnp.sum(mean(o.p_heater_w)) * 1e-3, mean(o.p_pumps_w) * 1e-3,
                         jnp.sum(mean(o.p_fan_w)) * 1e-3, o.t_source[-1]]),
              mean(o.t_air),
-             jnp.stack([mean(o.q_hp_w - o.p_hp_w), mean(o.q_pump_heat_w), jnp.sum(mean(o.q_fc_w)),
-                        jnp.sum(mean(o.q_heater_w)), jnp.sum(mean(o.q_loss_w)), mean(o.q_hp_w - o.p_hp_w),
-                        mean(o.q_imbalance_w)]) * 1e-3,
+             jnp.stack([q_source, mean(o.q_pump_heat_w), jnp.sum(mean(o.q_fc_w)), jnp.sum(mean(o.q_heater_w)),
+                        jnp.sum(mean(o.q_loss_w)), q_source, mean(o.q_imbalance_w)]) * 1e-3,
              jnp.stack([jnp.sum(flows), jnp.sum(jnp.abs(flows))]) * 1e-3]
     return jnp.concatenate([jnp.atleast_1d(p) for p in parts])

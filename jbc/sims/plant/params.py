@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jbc._validation import check_array
+from jbc._validation import check_array, is_concrete
 from jbc.sims import pv as _pv
 from jbc.pytree import Struct
 
@@ -211,6 +211,9 @@ class LoopParams(Struct):
 
     def __check_init__(self) -> None:
         _check_part(self)
+        # a share of 1 or more would leave the compressor no heat for the loop (or take heat from it)
+        if is_concrete(self.hp_heat_lost) and not float(self.hp_heat_lost) < 1.0:
+            raise ValueError(f"LoopParams.hp_heat_lost: expected a share in [0, 1), got {float(self.hp_heat_lost)}")
 
 
 class HeatPumpParams(Struct):

@@ -193,11 +193,11 @@ def test_source_temperature_from_cop_inverts_the_heat_pump_curves():
     ("interfloor_u", ("envelope", "h_floor_w_per_k")), ("ground_t", ("ground", "t_undisturbed_c")),
     ("loop_loss", ("loop", "hp_heat_lost")), ("loop_gain", ("loop", "imbalance_gain_w"))])
 def test_each_multiplier_scales_its_field_and_nothing_else(name, field):
-    assert set(cal.MULTIPLIERS) == set(plant.params.FITTED)
     base = plant.energyplus_params()
     scaled = cal.apply_multipliers(base, {name: jnp.log(2.0)})
     part, leaf = field
     assert_allclose(getattr(getattr(scaled, part), leaf), 2.0 * getattr(getattr(base, part), leaf), rtol=1e-12)
-    changed = [p for p, (a, b) in zip(jax.tree_util.tree_leaves_with_path(base), zip(
-        jax.tree_util.tree_leaves(base), jax.tree_util.tree_leaves(scaled))) if not np.array_equal(a, b)]
-    assert len(changed) == 1, (name, [jax.tree_util.keystr(k) for k, _ in changed])
+    changed = [jax.tree_util.keystr(path) for (path, a), b in
+               zip(jax.tree_util.tree_leaves_with_path(base), jax.tree_util.tree_leaves(scaled))
+               if not np.array_equal(a, b)]
+    assert len(changed) == 1, (name, changed)

@@ -32,13 +32,14 @@ _SOURCES = {
     "jbc.sims.solar": ("poa_irradiance", "solar_position"),
     "jbc.sims.weather": ("BARCELONA", "Location", "Weather", "read_epw", "synthetic_weather", "write_epw"),
     "jbc.models": ("LssNl", "Predictor", "fit_lss_nl", "load_lss_nl", "save_lss_nl"),
-    "jbc.control": ("RULE_BASED", "ClosedLoopResult", "Controller", "HeatingCurve", "RuleBased", "Status",
-                    "StepInfo", "rollout", "rule_based", "run_closed_loop"),
+    "jbc.solvers": ("MpcConfig", "MpcProblem", "SqpSettings"),
+    "jbc.control": ("RULE_BASED", "ClosedLoopResult", "Controller", "HeatingCurve", "MpcController", "RuleBased",
+                    "Status", "StepInfo", "rollout", "rule_based", "run_closed_loop"),
     "jbc.eval": ("ControlKPIs", "ForecastErrors", "control_kpis", "evaluate_models", "forecast_errors"),
 }
 _MODULE_OF = {name: module for module, names in _SOURCES.items() for name in names}
 _SUBMODULES = ("calendar", "cli", "constraints", "control", "eval", "experiments", "models", "pytree", "signals",
-               "sims")
+               "sims", "solvers", "status")
 
 __all__ = [
     "AdmissibleSet",
@@ -57,6 +58,9 @@ __all__ = [
     "Location",
     "LssNl",
     "MODEL_INPUTS",
+    "MpcConfig",
+    "MpcController",
+    "MpcProblem",
     "OUTPUTS",
     "PAPER_PV",
     "PVSystem",
@@ -66,6 +70,7 @@ __all__ = [
     "RULE_BASED",
     "RuleBased",
     "SAFE_ACTION",
+    "SqpSettings",
     "Status",
     "StepInfo",
     "Struct",
@@ -110,11 +115,12 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # what static tools see: the same names, imported eagerly
     from jbc.constraints import SAFE_ACTION, AdmissibleSet, check_controls
-    from jbc.control import (RULE_BASED, ClosedLoopResult, Controller, HeatingCurve, RuleBased, Status, StepInfo,
-                             rollout, rule_based, run_closed_loop)
+    from jbc.control import (RULE_BASED, ClosedLoopResult, Controller, HeatingCurve, MpcController, RuleBased,
+                             Status, StepInfo, rollout, rule_based, run_closed_loop)
     from jbc.eval import ControlKPIs, ForecastErrors, control_kpis, evaluate_models, forecast_errors
     from jbc.models import LssNl, Predictor, fit_lss_nl, load_lss_nl, save_lss_nl
     from jbc.pytree import Struct, static_field
+    from jbc.solvers import MpcConfig, MpcProblem, SqpSettings
     from jbc.signals import CHANNELS, CONTROLS, DISTURBANCES, MODEL_INPUTS, OUTPUTS, Trajectory
     from jbc.sims.interface import Episode, Plant
     from jbc.sims.plant import JaxPlant, PlantParams, default_params, energyplus_params

@@ -101,6 +101,13 @@ def _positive(what: str):
     return parse
 
 
+def _number_at_least(minimum: float, what: str):
+    def parse(text: str) -> float:
+        return _number(text, f"a finite {what}", minimum=minimum, strict=False)
+
+    return parse
+
+
 def _out_folder(text: str) -> Path:
     path = Path(text)
     if path.exists() and not path.is_dir():
@@ -196,6 +203,25 @@ def _cmd_simulate(args) -> int:
     print(runs.table)
     print(f"\nresults: {args.out}/ (trajectories *.h5, figures *.png, kpis.md"
           f"{', controllers.png' if runs.comparison else ''})")
+    return 0
+
+
+def _cmd_mpc(args) -> int:
+    from jbc.experiments.mpc_runs import mpc_controller
+    from jbc.experiments.closed_loops import run_controllers
+
+    if not args.model.is_file():
+        raise ValueError(f"--model: no such file {args.model}")
+    with contextlib.ExitStack() as stack:
+        plant = _plant(args, stack)
+        weather, label = _simulation_weather(args)
+        name, controller = mpc_controller(args.model, backoff_k=args.backoff, horizon=args.horizon,
+                                          max_iter=args.max_iter, curvature=args.curvature)
+        runs = run_controllers({name: controller}, plant, weather, start=args.start, days=args.days,
+                               warmup_days=args.warmup_days, out=args.out, weather_label=label,
+                               progress=not args.quiet)
+    print(runs.table)
+    print(f"\nresults: {args.out}/ ({name}.h5 with the per-step solver records, {name}.png, kpis.md)")
     return 0
 
 
@@ -312,24 +338,43 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", type=_out_file, metavar="FILE.png", help="write a figure")
     p.set_defaults(run=_cmd_weather)
 
+    def closed_loop_args(p, out: str):
+        """The period, weather, plant and output options of ``simulate`` and ``mpc``."""
+        p.add_argument("--start", default="02-01", help="first day, MM-DD or YYYY-MM-DD (default 02-01)")
+        p.add_argument("--days", type=_days, default=59.0, help="days to record (default 59: February and March)")
+        p.add_argument("--warmup-days", type=_warmup_days, default=7.0,
+                       help="closed-loop days before the start (default 7)")
+        p.add_argument("--weather", default="synthetic", help="'synthetic' (default) or an EPW file")
+        p.add_argument("--seed", type=_seed, default=0, help="seed of the synthetic weather (default 0)")
+        p.add_argument("--out", type=_out_folder, default=out, help=f"output folder (default ./{out})")
+        p.add_argument("--plant", choices=("jax", "energyplus"), default="jax",
+                       help="the JAX plant (default) or the EnergyPlus model (needs jbc[energyplus] and --idf)")
+        p.add_argument("--idf", type=Path, help="EnergyPlus model for --plant energyplus")
+        p.add_argument("--mapping", type=Path,
+                       help="control/channel mapping JSON for --idf (default: Energym apartments)")
+        p.add_argument("--quiet", action="store_true", help="no progress bars")
+
     p = add("simulate", help="run controllers on the JAX plant and print the KPI table",
             description="Closed-loop runs with perfect forecasts; writes each trajectory (HDF5), a "
                         "figure per controller and the KPI table to --out.")
     p.add_argument("--controller", choices=("all", *CONTROLLERS), default="all",
                    help="rule-based controller (default: all four)")
-    p.add_argument("--start", default="02-01", help="first day, MM-DD or YYYY-MM-DD (default 02-01)")
-    p.add_argument("--days", type=_days, default=59.0, help="days to record (default 59: February and March)")
-    p.add_argument("--warmup-days", type=_warmup_days, default=7.0,
-                   help="closed-loop days before the start (default 7)")
-    p.add_argument("--weather", default="synthetic", help="'synthetic' (default) or an EPW file")
-    p.add_argument("--seed", type=_seed, default=0, help="seed of the synthetic weather (default 0)")
-    p.add_argument("--out", type=_out_folder, default="out", help="output folder (default ./out)")
-    p.add_argument("--plant", choices=("jax", "energyplus"), default="jax",
-                   help="the JAX plant (default) or the EnergyPlus model (needs jbc[energyplus] and --idf)")
-    p.add_argument("--idf", type=Path, help="EnergyPlus model for --plant energyplus")
-    p.add_argument("--mapping", type=Path, help="control/channel mapping JSON for --idf (default: Energym apartments)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    closed_loop_args(p, "out")
     p.set_defaults(run=_cmd_simulate, lock="folder")
+
+    p = add("mpc", help="run the MPC with a model file on a plant and print the KPI table",
+            description="Closed loop of the paper's MPC (grid exchange under soft comfort constraints, SQP with "
+                        "Clarabel QPs) with perfect forecasts; writes the trajectory with each step's solver "
+                        "records (HDF5), a figure and the KPI table to --out. Resumes from its checkpoint.")
+    p.add_argument("--model", type=Path, required=True, help="an LSS-NL model file (jbc identify)")
+    p.add_argument("--backoff", type=_number_at_least(0.0, "back-off in K"), default=0.0,
+                   help="comfort back-off, K: the optimiser sees [19 + K, 24 - K] (default 0, as the paper)")
+    p.add_argument("--horizon", type=_count("blocks"), default=96, help="prediction horizon, blocks (default 96)")
+    p.add_argument("--max-iter", type=_count("QPs"), default=12, help="SQP iterations per step (default 12)")
+    p.add_argument("--curvature", choices=("bfgs", "exact", "none"), default="bfgs",
+                   help="SQP curvature: per-block BFGS (default), exact PSD-projected Hessian, or none (SLP)")
+    closed_loop_args(p, "out/mpc")
+    p.set_defaults(run=_cmd_mpc, lock="folder")
 
     p = add("compare-plants", help="the JAX plant against EnergyPlus under identical controls",
             description="Drive both plants open loop with the same controls (rule-based and random "

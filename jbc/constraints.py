@@ -24,6 +24,7 @@ from jbc.pytree import Struct, static_field
 
 __all__ = [
     "AdmissibleSet",
+    "COMFORT_BAND_C",
     "HP_INDEX",
     "LOWER",
     "SAFE_ACTION",
@@ -34,6 +35,8 @@ __all__ = [
     "check_controls",
 ]
 
+#: The comfort band of the zone temperatures (degC, paper section 3): KPIs and the MPC's soft constraints.
+COMFORT_BAND_C = (19.0, 24.0)
 #: ``sp_tank_i <= sp_hp - TANK_HP_MARGIN_K`` (K).
 TANK_HP_MARGIN_K = 5.0
 #: Lower and upper setpoint bounds ``[9]`` (degC), `jbc.signals.CONTROLS` order.

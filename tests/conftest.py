@@ -6,7 +6,6 @@ import os
 from pathlib import Path
 
 import jax
-import numpy as np
 import pytest
 
 # Identification, SQP and solar geometry need float64; entry points turn it on.

@@ -92,3 +92,49 @@ def tiny_plant(**kw):
     from jbc.sims.energyplus.mapping import parse_mapping
 
     return EnergyPlusPlant(Idf.parse(tiny_idf(**kw)), mapping=parse_mapping(TINY_MAPPING), timeout_s=120)
+
+
+def synthetic_lss_nl(seed: int = 0, *, order: int = 4, centres: int = 200):
+    """A small LSS-NL with plausible units and no identification behind it (tests of the MPC's mechanics).
+
+    Stable random linear part on standardised inputs and outputs with the training sets' typical means and
+    scales; an RBF ridge of ``centres`` random centres with positive weights, so ``p_th`` is a few kW near
+    the data. Float64.
+    """
+    from jbc.models import KernelRidge, LinearStateSpace, LssNl, Standardizer
+
+    rng = np.random.default_rng(seed)
+    n, m, p = order, len(signals.MODEL_INPUTS), len(signals.OUTPUTS)
+    A = rng.normal(size=(n, n))
+    A *= 0.9 / np.max(np.abs(np.linalg.eigvals(A)))
+    lin = LinearStateSpace(jnp.asarray(A), jnp.asarray(0.3 * rng.normal(size=(n, m))),
+                           jnp.asarray(0.5 * rng.normal(size=(p, n))), jnp.asarray(0.05 * rng.normal(size=(p, m))),
+                           jnp.asarray(0.05 * rng.normal(size=(n, p))))
+    u_mean = np.array([22.0] * 4 + [38.7] * 4 + [47.5, 127.0, 9.8, 71.6])
+    u_scale = np.array([1.3] * 4 + [2.4] * 4 + [3.2, 189.0, 3.6, 12.4])
+    y_mean, y_scale = np.full(p, 21.7), np.ones(p)
+    ridge = KernelRidge(jnp.asarray(rng.normal(size=(centres, m + p))),
+                        jnp.asarray(rng.uniform(0.05, 0.2, size=(centres, 1))), jnp.asarray(0.1),
+                        Standardizer(jnp.asarray(np.concatenate([u_mean, y_mean])),
+                                     jnp.asarray(np.concatenate([u_scale, y_scale]))))
+    return LssNl(lin, Standardizer(jnp.asarray(u_mean), jnp.asarray(u_scale)),
+                 Standardizer(jnp.asarray(y_mean), jnp.asarray(y_scale)), ridge)
+
+
+def synthetic_problem(model, horizon: int = 8, seed: int = 0, config=None, sun: float = 0.0):
+    """An `MpcProblem` for ``model`` with plausible February forecasts and a past of 8 blocks.
+
+    ``sun``: peak irradiance (W/m2) of a day from the first block; 0 (night, the grid exchange never
+    changes sign: a smooth problem) by default.
+    """
+    from jbc.solvers import MpcConfig, MpcProblem
+
+    rng = np.random.default_rng(seed)
+    k = np.arange(horizon)
+    ghi = np.maximum(0.0, sun * np.sin(np.pi * (k % 96) / 48.0))
+    u_nc = np.stack([ghi, 8.0 + 2.0 * np.sin(2 * np.pi * k / 96), np.full(horizon, 70.0)], axis=-1)
+    past = np.concatenate([np.tile(np.concatenate([RB20, [100.0, 9.0, 70.0]]), (8, 1)),
+                           20.5 + 0.3 * rng.normal(size=(8, 8)), np.full((8, 1), 3.0)], axis=1)
+    state = model.init_state(jnp.asarray(past))
+    return MpcProblem(model, state, jnp.asarray(u_nc), jnp.asarray(0.4 + 0.1 * rng.random(horizon)),
+                      jnp.asarray(ghi / 100.0), config if config is not None else MpcConfig())

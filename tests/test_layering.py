@@ -12,6 +12,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "jbc"
 ABOVE = {
     "sims": ("jbc.control", "jbc.eval", "jbc.experiments", "jbc.cli", "jbc.solvers"),
     "models": ("jbc.sims", "jbc.control", "jbc.eval", "jbc.experiments", "jbc.cli", "jbc.solvers"),
+    "solvers": ("jbc.control", "jbc.eval", "jbc.experiments", "jbc.cli"),
     "control": ("jbc.eval", "jbc.experiments", "jbc.cli"),
     "eval": ("jbc.experiments", "jbc.cli"),
     "experiments": ("jbc.cli",),

@@ -9,12 +9,13 @@ import pytest
 PUBLIC = {
     "jbc": [
         "AdmissibleSet", "BARCELONA", "CHANNELS", "CONTROLS", "ClosedLoopResult", "ControlKPIs", "Controller",
-        "DISTURBANCES", "ENERGYPLUS_PV", "Episode", "ForecastErrors", "HeatingCurve", "JaxPlant", "Location",
-        "LssNl", "MODEL_INPUTS", "OUTPUTS", "PAPER_PV", "PVSystem", "Plant", "PlantParams", "Predictor",
-        "RULE_BASED", "RuleBased", "SAFE_ACTION", "Status", "StepInfo", "Struct", "Trajectory", "Weather",
-        "check_controls", "control_kpis", "default_params", "energyplus_params", "evaluate_models", "fit_lss_nl",
-        "forecast_errors", "load_lss_nl", "poa_irradiance", "pv_power", "read_epw", "rollout", "rule_based",
-        "run_closed_loop", "save_lss_nl", "solar_position", "static_field", "synthetic_weather", "write_epw",
+        "DISTURBANCES", "ENERGYPLUS_PV", "Episode", "ForecastErrors", "HeatingCurve", "JaxPlant", "Location", "LssNl",
+        "MODEL_INPUTS", "MpcConfig", "MpcController", "MpcProblem", "OUTPUTS", "PAPER_PV", "PVSystem", "Plant",
+        "PlantParams", "Predictor", "RULE_BASED", "RuleBased", "SAFE_ACTION", "SqpSettings", "Status", "StepInfo",
+        "Struct", "Trajectory", "Weather", "check_controls", "control_kpis", "default_params", "energyplus_params",
+        "evaluate_models", "fit_lss_nl", "forecast_errors", "load_lss_nl", "poa_irradiance", "pv_power", "read_epw",
+        "rollout", "rule_based", "run_closed_loop", "save_lss_nl", "solar_position", "static_field",
+        "synthetic_weather", "write_epw",
     ],
     "jbc.sims": [
         "CONTROL_STEP_S", "Episode", "FORECAST_CHANNELS", "JaxPlant", "Plant", "PlantParams", "PlantState",
@@ -26,21 +27,26 @@ PUBLIC = {
         "energyplus_available", "load_mapping", "prepare_model", "upgrade_file", "upgrade_idf",
     ],
     "jbc.models": [
-        "KernelRidge", "LinearStateSpace", "LssNl", "MODEL_CHANNELS", "N4sidInfo", "Predictor", "Standardizer",
-        "filter_state", "fit_kernel_ridge", "fit_lss_nl", "fit_standardizer", "kalman_gain", "load_lss_nl",
-        "n4sid", "predict_grad", "rbf_kernel", "save_lss_nl", "simulate", "simulate_states",
+        "KernelRidge", "LinearStateSpace", "LssNl", "MODEL_CHANNELS", "N4sidInfo", "Predictor", "RecurrentPredictor",
+        "Standardizer", "filter_state", "fit_kernel_ridge", "fit_lss_nl", "fit_standardizer", "kalman_gain",
+        "load_lss_nl", "n4sid", "predict_grad", "rbf_kernel", "save_lss_nl", "simulate", "simulate_states",
     ],
     "jbc.control": [
-        "ClosedLoopResult", "Controller", "Forecast", "HeatingCurve", "Observation", "RULE_BASED", "RuleBased",
-        "Status", "StepInfo", "block_step", "initial_carry", "open_loop_controls", "rollout", "rule_based",
-        "run_closed_loop",
+        "ClosedLoopResult", "Controller", "Forecast", "HeatingCurve", "MpcController", "MpcState", "Observation",
+        "RULE_BASED", "RuleBased", "Status", "StepInfo", "block_step", "initial_carry", "open_loop_controls", "rollout",
+        "rule_based", "run_closed_loop",
     ],
     "jbc.experiments": [
         "CONTROL_SETS", "CalibrationResult", "ControllerRuns", "Dataset", "Identified", "LossScales", "MULTIPLIERS",
         "PAPER_LSSNL", "apply_multipliers", "calibrate", "compare_plants", "comparison_controls", "comparison_period",
-        "evaluate_files",
-        "generate", "identify_lss_nl", "load_dataset", "log_multipliers", "lssnl_training_set",
-        "neural_training_set", "run_controllers", "save_dataset", "score_runs", "test_set",
+        "evaluate_files", "generate", "identify_lss_nl", "load_dataset", "log_multipliers", "lssnl_training_set",
+        "mpc_controller", "neural_training_set", "problem_after_rule_based", "run_controllers", "save_dataset",
+        "score_runs", "test_set",
+    ],
+    "jbc.solvers": [
+        "BandedLayout", "ClarabelBackend", "Cone", "JaxoptBackend", "Linearization", "MpcConfig", "MpcEvaluation",
+        "MpcProblem", "QP", "QPBackend", "QPSolution", "Rollout", "SqpSettings", "SqpSolution", "chain",
+        "default_backend", "default_controls", "evaluate", "horizon_jacobian", "linearize", "rollout", "solve",
     ],
     "jbc.eval": [
         "COMFORT_BAND_C", "ControlKPIs", "ForecastErrors", "WINDOWS", "control_kpis", "control_kpis_from_arrays",
@@ -68,6 +74,11 @@ def test_protocols_are_met_by_their_implementations():
     assert all(hasattr(EnergyPlusPlant, m) for m in ("reset", "advance", "simulate", "metadata", "jittable"))
     assert isinstance(jbc.RULE_BASED["rb20"], jbc.Controller)
     assert issubclass(jbc.LssNl, jbc.Predictor)
+    from jbc.models import RecurrentPredictor
+    from tests.helpers import synthetic_lss_nl
+
+    assert isinstance(synthetic_lss_nl(0), RecurrentPredictor)
+    assert isinstance(jbc.MpcController(synthetic_lss_nl(0)), jbc.Controller)
 
 
 def test_import_leaves_jax_config_alone():

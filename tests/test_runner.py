@@ -104,7 +104,7 @@ def test_scan_python_and_python_plant_paths_agree(setup):
     assert a.trajectory.n_steps == N and a.trajectory.step_s == 900.0
     # the first recorded block ends 15 minutes after START
     assert str(a.trajectory.datetimes()[0]) == "2017-02-01T01:15:00"
-    assert a.trajectory.channels[-5:] == runner_mod.RUN_CHANNELS
+    assert a.trajectory.channels[-len(runner_mod.RUN_CHANNELS):] == runner_mod.RUN_CHANNELS
     assert isinstance(setup[0], Plant) and isinstance(PythonPlant(), Plant)
 
 
@@ -179,7 +179,7 @@ def test_python_controller_failures_and_projection(setup):
     status = np.asarray(tr["status"])
     assert list(np.flatnonzero(status == Status.ERROR)) == [1, 3]
     assert res.n_fallback == 2
-    assert Status.describe(status) == {"OK": N - 2, "FALLBACK": 0, "ERROR": 2}
+    assert {k: v for k, v in Status.describe(status).items() if v} == {"OK": N - 2, "ERROR": 2}
     assert "raised" in Status(int(status[1])).message
     # a raising controller gets the safe action
     u1 = np.asarray(tr.array(signals.CONTROLS))[1]

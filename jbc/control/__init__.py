@@ -1,8 +1,9 @@
 """Control: the controller protocol, rule-based controllers, the closed-loop runner.
 
-This file only re-exports (`protocol`, `rule_based`, `runner`).
+This file only re-exports (`protocol`, `rule_based`, `mpc`, `runner`).
 """
 
+from jbc.control.mpc import MpcController, MpcState
 from jbc.control.protocol import Controller, Forecast, Observation, Status, StepInfo
 from jbc.control.rule_based import RULE_BASED, HeatingCurve, RuleBased, open_loop_controls, rule_based
 from jbc.control.runner import ClosedLoopResult, block_step, initial_carry, rollout, run_closed_loop
@@ -12,6 +13,8 @@ __all__ = [
     "Controller",
     "Forecast",
     "HeatingCurve",
+    "MpcController",
+    "MpcState",
     "Observation",
     "RULE_BASED",
     "RuleBased",

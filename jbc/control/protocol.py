@@ -17,38 +17,13 @@ then drives them from a Python loop.
 from __future__ import annotations
 
 import dataclasses
-import enum
 from dataclasses import field
 from typing import Any, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jbc.pytree import Struct
-
-
-class Status(enum.IntEnum):
-    """Outcome of one controller (or solver) step, recorded per step; each member carries its message.
-
-    ``Status(code).message`` explains a recorded code (the codes are data:
-    arrays inside ``jit``, ints in trajectories).
-    """
-
-    def __new__(cls, value: int, message: str):
-        obj = int.__new__(cls, value)
-        obj._value_ = value
-        obj.message = message
-        return obj
-
-    OK = 0, "the controller's own action"
-    FALLBACK = 1, "the controller's solver failed or did not converge; it applied a safe action"
-    ERROR = 2, "the controller raised or returned an unusable action; the runner applied the safe action"
-
-    @classmethod
-    def describe(cls, codes) -> dict[str, int]:
-        """How often each status occurs in ``codes`` (an array of recorded codes): ``{name: count}``."""
-        c = np.asarray(codes).astype(int).ravel()
-        return {s.name: int(np.sum(c == s)) for s in cls}
+from jbc.status import Status
 
 
 class StepInfo(Struct):
@@ -59,13 +34,20 @@ class StepInfo(Struct):
       solve_time_s: wall time of the step as the controller measured it
         (0 where it cannot, e.g. inside ``jit``).
       iterations: solver iterations (0 for rule-based control).
-      objective: the controller's objective value, or 0.
+      objective: the controller's objective value (an MPC's predicted objective over its horizon), or 0.
+      solver_status: the controller's solver's own `Status` code (0 for rule-based control).
+      predicted_p_th: the thermal power the controller predicted for this block (kW; 0 if none).
+      predicted_p_grid: the grid exchange ``p_el - p_pv`` it predicted for this block (kW; 0 if none),
+        to compare with what the plant then did.
     """
 
     status: jax.Array = field(default_factory=lambda: jnp.asarray(Status.OK, jnp.int32))
     solve_time_s: jax.Array = field(default_factory=lambda: jnp.asarray(0.0))
     iterations: jax.Array = field(default_factory=lambda: jnp.asarray(0, jnp.int32))
     objective: jax.Array = field(default_factory=lambda: jnp.asarray(0.0))
+    solver_status: jax.Array = field(default_factory=lambda: jnp.asarray(Status.OK, jnp.int32))
+    predicted_p_th: jax.Array = field(default_factory=lambda: jnp.asarray(0.0))
+    predicted_p_grid: jax.Array = field(default_factory=lambda: jnp.asarray(0.0))
 
 
 INFO_CHANNELS = tuple(f.name for f in dataclasses.fields(StepInfo))

@@ -44,17 +44,20 @@ from jbc import calendar
 from jbc._hdf5 import atomic_write, open_checked, read_array, write_array
 from jbc._progress import Progress
 from jbc._validation import check_int
-from jbc.constraints import SAFE_ACTION, AdmissibleSet
+from jbc.constraints import COMFORT_BAND_C, SAFE_ACTION, AdmissibleSet
 from jbc.control.protocol import INFO_CHANNELS, Controller, Forecast, Observation, Status, StepInfo
-from jbc.signals import CONTROLS, Trajectory
+from jbc.signals import CONTROLS, OUTPUTS, Trajectory
 from jbc.sims.interface import CONTROL_STEP_S, FORECAST_CHANNELS, Episode, Plant
 from jbc.sims.plant import PLANT_CHANNELS, PLANT_UNITS
 from jbc.sims.plant.jax_plant import as_weather
 
 CHECKPOINT_FORMAT = "jbc.closed_loop_checkpoint"
-CHECKPOINT_VERSION = 3  # 3: checksummed arrays (jbc._hdf5.write_array); 1-2 load unchecked
+#: 3: checksummed arrays (jbc._hdf5.write_array); 4: the per-step records solver_status, predicted_p_th and
+#: predicted_p_grid (older checkpoints hold fewer columns and are refused)
+CHECKPOINT_VERSION = 4
 RUN_CHANNELS = INFO_CHANNELS + ("projected",)
-RUN_UNITS = {"status": "-", "solve_time_s": "s", "iterations": "-", "objective": "-", "projected": "-"}
+RUN_UNITS = {"status": "-", "solve_time_s": "s", "iterations": "-", "objective": "-", "solver_status": "-",
+             "predicted_p_th": "kW", "predicted_p_grid": "kW", "projected": "-"}
 
 
 @dataclass(frozen=True)
@@ -194,23 +197,27 @@ def _save_checkpoint(path: Path, fingerprint: str, next_block: int, carry, rows_
 def _load_checkpoint(path: Path, fingerprint: str, carry_template):
     """``(next_block, carry, values, info, complete)`` of a checkpoint of this run.
 
-    Checked: the run's fingerprint, every array's checksum (versions 1-2
-    have none), the rows against ``next_block``, and each carry leaf's
-    shape against ``carry_template`` and its values finite.
+    Checked: the format version (4: older ones hold fewer records), the
+    run's fingerprint, every array's checksum, the rows against
+    ``next_block``, and each carry leaf's shape against ``carry_template``
+    and its values finite.
     """
     where = f"checkpoint {path}"
     with open_checked(path, "checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION,
                       "jbc.control.runner.run_closed_loop") as f:
+        version = int(f.attrs["format_version"])
+        if version < 4:
+            raise ValueError(f"{where}: written by an older jbc (format version {version}) with fewer per-step "
+                             "records; delete it to start the run again")
         if f.attrs.get("fingerprint") != fingerprint:
             raise ValueError(f"checkpoint {path}: written by a different run (controller, plant, drivers or "
                              "period differ); delete it or choose another path")
-        verify = int(f.attrs["format_version"]) >= 3
         try:
             next_block, complete = int(f.attrs["next_block"]), bool(f.attrs["complete"])
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"{where}: a missing or damaged attribute ({err}); delete it to start again") from None
-        values = read_array(f, "values", where, verify=verify, bound=f"next_block={next_block}|complete={complete}")
-        info = read_array(f, "info", where, verify=verify)
+        values = read_array(f, "values", where, bound=f"next_block={next_block}|complete={complete}")
+        info = read_array(f, "info", where)
         if values.ndim != 2 or len(values) != next_block or info.shape != (next_block, len(RUN_CHANNELS)):
             raise ValueError(f"{where}: arrays 'values' {list(values.shape)} and 'info' {list(info.shape)} do not "
                              f"hold the {next_block} blocks run so far ([{next_block}, n] and "
@@ -222,7 +229,7 @@ def _load_checkpoint(path: Path, fingerprint: str, carry_template):
                              "(the run's state); the file is damaged")
         loaded = []
         for i, t in enumerate(leaves):
-            a, t = read_array(group, str(i), where, verify=verify), jnp.asarray(t)
+            a, t = read_array(group, str(i), where), jnp.asarray(t)
             if a.shape != t.shape:
                 raise ValueError(f"{where}: array 'carry/{i}' has shape {list(a.shape)}, expected {list(t.shape)} "
                                  "(the run's state); the file is damaged")
@@ -284,7 +291,7 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
         raise ValueError(f"run_closed_loop: checkpoint: the {plant.name} cannot resume a run from a saved state; "
                          "run without a checkpoint")
     w = as_weather(weather)
-    t_start = _start_seconds(start, w)
+    t_start = start_seconds(start, w)
     total = warmup_blocks + n_blocks
     t_run = t_start - warmup_blocks * CONTROL_STEP_S
     horizon = int(controller.horizon)
@@ -294,18 +301,25 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
                    warmup_label="closed-loop warm-up, unrecorded")
     try:  # the bar is closed however the run ends
         episode = plant.reset(weather, t_run, total, horizon=horizon, u_warmup=u_warmup)
+        _check_forecast(episode, total + horizon, plant.name)
         carry = initial_carry(controller, episode)
         b, values_rows, info_rows = 0, [], []
         ckpt = Path(checkpoint) if checkpoint is not None else None
         if ckpt is not None:
-            fingerprint = _fingerprint(plant, episode.inputs, controller if use_scan else (), episode.state,
+            # a controller outside the scan may say what identifies it (`fingerprint() -> (pytree, text)`)
+            tree, text = controller.fingerprint() if hasattr(controller, "fingerprint") else ((), "")
+            fingerprint = _fingerprint(plant, episode.inputs, controller if use_scan else tree, episode.state,
                                        extra=f"{getattr(controller, 'name', type(controller).__name__)}|{n_blocks}|"
-                                             f"{warmup_blocks}|{checkpoint_every}|{admissible}|{use_scan}|{t_run}")
+                                             f"{warmup_blocks}|{checkpoint_every}|{admissible}|{use_scan}|{t_run}|"
+                                             f"{text}")
             if ckpt.exists():
                 b, carry, v, i, _ = _load_checkpoint(ckpt, fingerprint, carry)
                 values_rows, info_rows = list(v), list(i)
                 bar.bar.update(b)  # resumed: done before, not timed
         bar.note("compiling" if plant.jittable else "running")
+        running = RunningKpis(plant.channels)
+        for v, i, k in zip(values_rows, info_rows, range(len(values_rows))):  # resumed rows count too
+            running.add(np.asarray(v), np.asarray(i), recorded=k >= warmup_blocks)
         advance = _advance_jit if plant.jittable else (lambda p, *args: p.advance(*args))
         while b < total:
             n = min(checkpoint_every, total - b)
@@ -318,13 +332,16 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
                 infos[:, INFO_CHANNELS.index("solve_time_s")] = (time.perf_counter() - t0) / n
                 values_rows.extend(np.asarray(vals))
                 info_rows.extend(infos)
+                bar.update(n)
             else:
                 for k in range(b, b + n):
                     carry, (vals, row) = _python_block(controller, plant, admissible, episode, carry, k, advance)
                     values_rows.append(np.asarray(vals))
                     info_rows.append(row)
+                    running.add(values_rows[-1], row, recorded=k >= warmup_blocks)
+                    bar.update(1)
+                    bar.note(running.text())
             b += n
-            bar.update(n)
             if ckpt is not None:
                 _save_checkpoint(ckpt, fingerprint, b, carry, values_rows, info_rows, complete=b >= total)
     finally:
@@ -340,7 +357,50 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
     return result
 
 
-def _start_seconds(start, w) -> float:
+def _check_forecast(episode: Episode, rows: int, plant_name: str) -> None:
+    """Refuse, before the first block, a forecast table a controller could not use (named, with the first bad row)."""
+    fc = np.asarray(episode.forecast)
+    expected = (rows, len(FORECAST_CHANNELS))
+    if fc.shape != expected:
+        raise ValueError(f"run_closed_loop: the {plant_name}'s forecast: expected shape {list(expected)} (the run's "
+                         f"blocks and the controller's horizon, {', '.join(FORECAST_CHANNELS)}), got {list(fc.shape)}")
+    bad = ~np.isfinite(fc)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise ValueError(f"run_closed_loop: the {plant_name}'s forecast: {FORECAST_CHANNELS[c]} of block {r} is "
+                         f"{fc[r, c]}; expected finite values")
+
+
+class RunningKpis:
+    """Running means of the recorded blocks for a progress bar: P, P_th, C (as `jbc.eval.kpi`) and step times."""
+
+    def __init__(self, channels):
+        self._zones = [channels.index(c) for c in OUTPUTS]
+        self._el, self._pv, self._th = (channels.index(c) for c in ("p_el", "p_pv", "p_th"))
+        self.n, self.grid, self.thermal, self.comfort = 0, 0.0, 0.0, 0.0
+        self.step_s: list[float] = []
+
+    def add(self, values, info_row, *, recorded: bool) -> None:
+        if not recorded:
+            return
+        low, high = COMFORT_BAND_C
+        t = values[self._zones]
+        self.n += 1
+        self.grid += abs(float(values[self._el] - values[self._pv]))
+        self.thermal += float(values[self._th])
+        self.comfort += float(np.sum(np.maximum(t - high, 0.0) + np.maximum(low - t, 0.0)))
+        self.step_s.append(float(info_row[INFO_CHANNELS.index("solve_time_s")]))
+
+    def text(self) -> str:
+        if not self.n:
+            return ""
+        return (f"P {self.grid / self.n:.2f} kW, P_th {self.thermal / self.n:.2f} kW, C {self.comfort / self.n:.3f} K, "
+                f"median step {np.median(self.step_s):.2f} s")
+
+
+def start_seconds(start, w) -> float:
+    """UTC POSIX seconds of ``start`` (local standard time text, a date without a year taking the weather
+    ``w``'s first year, or seconds) as `run_closed_loop` reads it."""
     if isinstance(start, str):
         off = float(w.location.utc_offset_h)
         return calendar.parse_local_time(start, year=calendar.year_of(float(w.start_s), off), utc_offset_h=off,

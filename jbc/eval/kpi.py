@@ -20,11 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc import signals
+from jbc.constraints import COMFORT_BAND_C
 from jbc.eval.tables import format_table
 from jbc.signals import Trajectory
 from jbc.pytree import Struct
 
-COMFORT_BAND_C = (19.0, 24.0)
 
 
 class ControlKPIs(Struct):

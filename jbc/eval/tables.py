@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 from itertools import pairwise
 
 from jbc import signals
-from jbc.constraints import AdmissibleSet
+from jbc.constraints import COMFORT_BAND_C, AdmissibleSet
 
 #: The column of the KPI table that names each row's admissible set.
 ADMISSIBLE_COLUMN = "admissible set"
@@ -127,11 +127,9 @@ def kpi_legend(columns: Sequence[str], *, admissible: Mapping[str, AdmissibleSet
       admissible: the set each row ran under, ``{row: set or label}`` or one
         for all rows; default: `AdmissibleSet()` (the closed-loop runner's
         default: ranges and ``sp_tank_i <= sp_hp - 5``).
-      comfort_c: the comfort band (degC); default `jbc.eval.kpi.COMFORT_BAND_C`.
+      comfort_c: the comfort band (degC); default `jbc.constraints.COMFORT_BAND_C`.
     """
     if comfort_c is None:
-        from jbc.eval.kpi import COMFORT_BAND_C  # kpi imports this module: read the band on first use
-
         comfort_c = COMFORT_BAND_C
     low, high = comfort_c
     if admissible is None:

@@ -1,7 +1,7 @@
 """Pipelines of the study: the paper's data sets, closed-loop runs, identification, plant comparison, calibration.
 
 This file only re-exports what a researcher uses; each module holds more
-(`datasets`, `closed_loops`, `identification`, `plant_comparison`, `calibration`).
+(`datasets`, `closed_loops`, `identification`, `mpc_runs`, `plant_comparison`, `calibration`).
 """
 
 from jbc.experiments.calibration import (
@@ -24,6 +24,7 @@ from jbc.experiments.datasets import (
     test_set,
 )
 from jbc.experiments.identification import PAPER_LSSNL, Identified, evaluate_files, identify_lss_nl
+from jbc.experiments.mpc_runs import mpc_controller, problem_after_rule_based
 from jbc.experiments.plant_comparison import CONTROL_SETS, compare_plants, comparison_controls, comparison_period
 
 
@@ -46,8 +47,10 @@ __all__ = [
     "identify_lss_nl",
     "load_dataset",
     "log_multipliers",
+    "mpc_controller",
     "lssnl_training_set",
     "neural_training_set",
+    "problem_after_rule_based",
     "run_controllers",
     "save_dataset",
     "score_runs",

@@ -111,6 +111,22 @@ class LssNl(Struct):
         return y, z
 
 
+    def step(self, state: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """One block of `predict`: ``(next state [order], y [8] degC, z [1] kW)`` for inputs ``u [12]``.
+
+        `predict` is this step scanned over the horizon (the recursion the
+        MPC's SQP linearises per block, `jbc.models.protocol.RecurrentPredictor`).
+        """
+        if tuple(jnp.shape(u)) != (N_U,):
+            raise ValueError(f"LssNl.step: u: expected shape [{N_U}] (jbc.signals.MODEL_INPUTS order), "
+                             f"got {list(jnp.shape(u))}")
+        lin = self.linear
+        u_s = self.u_scaler.transform(u)
+        y = self.y_scaler.inverse(lin.C @ state + lin.D @ u_s)
+        z = kr.predict(self.ridge, jnp.concatenate([u, y]))
+        return lin.A @ state + lin.B @ u_s, y, z
+
+
 def _check_shape(method: str, name: str, x, columns: int) -> None:
     shape = tuple(jnp.shape(x))
     if len(shape) != 2 or shape[1] != columns:

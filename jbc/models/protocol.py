@@ -10,6 +10,12 @@ with two pure methods:
 - ``predict(state, u_future [H, 12]) -> (y [H, 8], z [H, 1])``: zone
   temperatures (degC) and ``p_th`` (kW) over the inputs ``u = (u_c, u_nc)``.
 
+A *recurrent* predictor (`RecurrentPredictor`) also exposes its recursion,
+``step(state, u [12]) -> (state, y [8], z [1])``: one block's outputs and
+the next state, so that ``predict`` is ``step`` scanned over the horizon.
+The MPC's SQP (`jbc.solvers.sqp`) linearises ``step`` per block and keeps
+the states as QP variables, which keeps its QPs banded.
+
 Both are jittable, differentiable in ``u_future`` (the MPC's Jacobians come
 from `jax.jacfwd` through ``predict``) and vmappable over stacked instances
 of one shape. DESIGN.md writes them ``init_state(params, past)`` and
@@ -24,7 +30,7 @@ import jax
 
 from jbc import signals
 
-__all__ = ["MODEL_CHANNELS", "Predictor"]
+__all__ = ["MODEL_CHANNELS", "Predictor", "RecurrentPredictor"]
 
 #: Columns of a predictor's observed past, in order: inputs u (12), outputs y (8), p_th (1).
 MODEL_CHANNELS: tuple[str, ...] = signals.MODEL_INPUTS + signals.OUTPUTS + signals.NONLINEAR
@@ -40,4 +46,13 @@ class Predictor(Protocol):
 
     def predict(self, state: Any, u_future: jax.Array) -> tuple[jax.Array, jax.Array]:
         """``(y [H, 8] degC, z [H, 1] kW)`` over ``u_future [H, 12]``."""
+        ...
+
+
+@runtime_checkable
+class RecurrentPredictor(Predictor, Protocol):
+    """A predictor whose ``predict`` is its ``step`` scanned over the horizon (module docstring)."""
+
+    def step(self, state: Any, u: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
+        """``(next state, y [8] degC, z [1] kW)`` of one block with inputs ``u [12]`` from ``state``."""
         ...

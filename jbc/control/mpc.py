@@ -1,0 +1,152 @@
+"""Model-predictive control (paper section 3) under the `Controller` protocol, for any recurrent predictor.
+
+At each block the controller
+
+1. appends the plant's last block (``u``, ``y``, ``p_th``: the model's
+   channels, `jbc.models.protocol.MODEL_CHANNELS`) to the observed past it
+   keeps in its state, and estimates the predictor's state from the last
+   ``n_past`` blocks (`Predictor.init_state`);
+2. builds the step's `jbc.solvers.MpcProblem` from the perfect forecasts
+   (weather, PV, non-thermal loads) and solves it with the SQP
+   (`jbc.solvers.sqp.solve`), warm-started from its previous plan shifted
+   by one block (the last block repeated);
+3. applies the plan's first block. When the SQP fails, it applies the
+   previous plan shifted, else (no plan yet) the rule-based fallback's
+   action, and records `Status.FALLBACK` with the solver's own status.
+   Until ``n_past`` blocks are observed it applies the fallback too.
+
+Each step records the predicted objective, the predicted ``p_th`` and grid
+exchange of the applied block (`jbc.control.protocol.StepInfo`), beside
+what the plant then did. The controller's state is a pytree of arrays, so
+the closed-loop runner checkpoints and resumes it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jbc import signals
+from jbc.control.protocol import Forecast, Observation, Status, StepInfo
+from jbc.control.rule_based import RuleBased, rule_based
+from jbc.models.protocol import MODEL_CHANNELS, RecurrentPredictor
+from jbc.pytree import Struct
+from jbc.solvers.mpc_problem import MpcConfig, MpcProblem
+from jbc.solvers.sqp import SqpSettings, default_backend, default_controls, solve
+
+__all__ = ["MpcController", "MpcState"]
+
+
+class MpcState(Struct):
+    """What the MPC carries from block to block (all arrays, so checkpoints hold it).
+
+    Attributes:
+      past: the last ``n_past`` observed blocks ``[n_past, 21]`` (`MODEL_CHANNELS`), oldest first.
+      n_seen: blocks observed so far (int).
+      plan: the last plan ``[H, 9]`` (degC).
+      has_plan: whether ``plan`` is one (bool).
+    """
+
+    past: jax.Array
+    n_seen: jax.Array
+    plan: jax.Array
+    has_plan: jax.Array
+
+
+@jax.jit
+def _init_state(predictor, past):
+    return predictor.init_state(past)
+
+
+class MpcController:
+    """MPC with a recurrent predictor (module docstring).
+
+    Args:
+      predictor: a `jbc.models.protocol.RecurrentPredictor` (e.g. `jbc.models.LssNl`), float64.
+      horizon: blocks ``H`` (96, a day, as the paper).
+      config: the problem's `MpcConfig` (penalty, comfort band, back-off, admissible set).
+      settings: the SQP's `SqpSettings` (its QP backend is kept, so set-ups are reused between steps).
+      n_past: observed blocks for the state estimate (96).
+      fallback: the rule-based controller applied before a plan exists (RB 20).
+      name: the label in tables (default ``"MPC"``, with the back-off where it is not 0).
+    """
+
+    jittable = False
+
+    def __init__(self, predictor, *, horizon: int = 96, config: MpcConfig = MpcConfig(),
+                 settings: SqpSettings = SqpSettings(), n_past: int = 96, fallback: RuleBased | None = None,
+                 name: str | None = None):
+        if not isinstance(predictor, RecurrentPredictor):
+            raise ValueError(f"MpcController: predictor: expected a recurrent predictor (init_state, predict and "
+                             f"step; jbc.models.protocol.RecurrentPredictor), got {type(predictor).__name__}")
+        for field, value, low in (("horizon", horizon, 1), ("n_past", n_past, 1)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+                raise ValueError(f"MpcController: {field}: expected an int >= {low}, got {value!r}")
+        if not isinstance(config, MpcConfig):
+            raise ValueError(f"MpcController: config: expected an MpcConfig, got {type(config).__name__}")
+        if not isinstance(settings, SqpSettings):
+            raise ValueError(f"MpcController: settings: expected an SqpSettings, got {type(settings).__name__}")
+        self.predictor = predictor
+        self.horizon, self.n_past = int(horizon), int(n_past)
+        self.config = config
+        self.settings = settings if settings.backend is not None else dataclasses.replace(settings,
+                                                                                         backend=default_backend())
+        self.fallback = fallback if fallback is not None else rule_based(20.0)
+        self.admissible = config.admissible
+        self.name = name or ("MPC" + (f" (back-off {config.backoff_k:g} K)" if config.backoff_k else ""))
+
+    def fingerprint(self) -> tuple:
+        """What identifies this controller in a checkpoint: ``(arrays, text)`` (`jbc.control.runner`)."""
+        settings = dataclasses.replace(self.settings, backend=None)
+        text = f"{self.horizon}|{self.n_past}|{self.config}|{settings}|{self.settings.backend!r}"
+        return (self.predictor, self.fallback), text
+
+    def init(self) -> MpcState:
+        dtype = jnp.result_type(float)
+        return MpcState(jnp.zeros((self.n_past, len(MODEL_CHANNELS)), dtype), jnp.asarray(0, jnp.int32),
+                        jnp.asarray(default_controls(self.horizon), dtype), jnp.asarray(False))
+
+    def problem(self, state, forecast: Forecast) -> MpcProblem:
+        """The step's `MpcProblem` from a predictor state and the forecasts (``H`` rows)."""
+        u_nc = jnp.stack([forecast[c] for c in signals.DISTURBANCES], axis=-1)
+        return MpcProblem(self.predictor, state, u_nc, forecast["p_other"], forecast["p_pv"], self.config)
+
+    def act(self, state: MpcState, observation: Observation, forecast: Forecast):
+        tic = time.perf_counter()
+        row = jnp.asarray(observation.values)[np.array([observation.channels.index(c) for c in MODEL_CHANNELS])]
+        past = jnp.concatenate([state.past[1:], row[None].astype(state.past.dtype)])
+        n_seen = state.n_seen + 1
+        shifted = jnp.concatenate([state.plan[1:], state.plan[-1:]])
+        if int(n_seen) < self.n_past or forecast.horizon != self.horizon:
+            u = self.fallback.act((), observation, forecast)[0]
+            info = StepInfo(status=jnp.asarray(Status.FALLBACK, jnp.int32),
+                            solver_status=jnp.asarray(Status.SOLVER_ERROR, jnp.int32),
+                            solve_time_s=jnp.asarray(time.perf_counter() - tic))
+            return u, MpcState(past, n_seen, state.plan, state.has_plan), info
+        try:
+            x0 = _init_state(self.predictor, past)
+            problem = self.problem(x0, forecast)
+            sol = solve(problem, np.asarray(shifted) if bool(state.has_plan) else None, settings=self.settings)
+            solver_status, ok = sol.status, sol.status.ok
+        except Exception:  # noqa: BLE001 - a solver failure never stops the closed loop: fall back
+            sol, solver_status, ok = None, Status.SOLVER_ERROR, False
+        if ok:
+            plan = jnp.asarray(sol.u_c, state.plan.dtype)
+            info = StepInfo(status=jnp.asarray(Status.OK, jnp.int32), iterations=jnp.asarray(sol.iterations, jnp.int32),
+                            objective=jnp.asarray(sol.objective), solver_status=jnp.asarray(sol.status, jnp.int32),
+                            predicted_p_th=jnp.asarray(sol.z[0, 0]), predicted_p_grid=jnp.asarray(sol.p_grid[0]))
+            new = MpcState(past, n_seen, plan, jnp.asarray(True))
+            u = plan[0]
+        else:
+            have = bool(state.has_plan)
+            u = shifted[0] if have else self.fallback.act((), observation, forecast)[0]
+            info = StepInfo(status=jnp.asarray(Status.FALLBACK, jnp.int32),
+                            iterations=jnp.asarray(sol.iterations if sol is not None else 0, jnp.int32),
+                            solver_status=jnp.asarray(solver_status, jnp.int32))
+            new = MpcState(past, n_seen, shifted if have else state.plan, state.has_plan)
+        info = info.replace(solve_time_s=jnp.asarray(time.perf_counter() - tic))
+        return u, new, info

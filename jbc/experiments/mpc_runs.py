@@ -1,0 +1,73 @@
+"""The paper's MPC with a model from a file: what ``jbc mpc`` runs (paper section 3 and Table 2).
+
+`mpc_controller` reads an LSS-NL model file and builds the
+`jbc.control.mpc.MpcController` with the paper's problem (grid exchange,
+comfort band [19, 24] degC as an L1 penalty of weight 100, H = 96) and a
+comfort back-off; `jbc.experiments.closed_loops.run_controllers` runs it
+(resumable, with its KPI table and figure).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from jbc.control.mpc import MpcController
+from jbc.models.lss_nl import load_lss_nl
+from jbc.signals import DISTURBANCES
+from jbc.solvers.mpc_problem import MpcConfig, MpcProblem
+from jbc.solvers.sqp import SqpSettings
+
+__all__ = ["mpc_controller", "problem_after_rule_based", "run_label"]
+
+
+def run_label(model_path, backoff_k: float) -> str:
+    """The file name of a run: ``mpc_<model stem>``, with ``_backoff<K>`` where the back-off is not 0."""
+    stem = Path(model_path).stem
+    return f"mpc_{stem}" + (f"_backoff{backoff_k:g}".replace(".", "_") if backoff_k else "")
+
+
+def mpc_controller(model_path, *, backoff_k: float = 0.0, horizon: int = 96, max_iter: int = 12,
+                   curvature: str = "bfgs", rho: float = 100.0) -> tuple[str, MpcController]:
+    """``(run label, controller)`` of the MPC with the model in ``model_path``.
+
+    Raises:
+      ValueError: an unreadable or foreign model file, or a bad setting (named).
+    """
+    model, _ = load_lss_nl(model_path)
+    stem = Path(model_path).stem
+    config = MpcConfig(rho=float(rho), backoff_k=float(backoff_k))
+    name = f"MPC {stem}" + (f" (back-off {backoff_k:g} K)" if backoff_k else "")
+    controller = MpcController(model, horizon=horizon, config=config,
+                               settings=SqpSettings(max_iter=max_iter, curvature=curvature), name=name)
+    return run_label(model_path, backoff_k), controller
+
+
+def problem_after_rule_based(predictor, weather, *, start: str = "02-10", horizon: int = 96, n_past: int = 96,
+                             plant=None, config: MpcConfig = MpcConfig(), setpoint_c: float = 20.0) -> MpcProblem:
+    """One MPC problem as the controller would meet it after ``n_past`` blocks of rule-based control.
+
+    The plant (default: the JAX plant) runs RB ``setpoint_c`` from ``n_past`` blocks before ``start``; the
+    predictor's state comes from those observed blocks, the forecasts are the plant's perfect ones for
+    the ``horizon`` blocks from ``start``. A fixed, reproducible instance for benchmarks and examples.
+    """
+    from jbc.control.rule_based import rule_based
+    from jbc.control.runner import run_closed_loop, start_seconds
+    from jbc.models.protocol import MODEL_CHANNELS
+    from jbc.sims.interface import CONTROL_STEP_S, FORECAST_CHANNELS
+    from jbc.sims.plant import JaxPlant
+    from jbc.sims.plant.jax_plant import as_weather
+
+    plant = JaxPlant() if plant is None else plant
+    w = as_weather(weather)
+    t0 = start_seconds(start, w)
+    res = run_closed_loop(rule_based(setpoint_c), plant, w, start=t0 - n_past * CONTROL_STEP_S, n_blocks=n_past)
+    past = jnp.asarray(res.trajectory.array(MODEL_CHANNELS))
+    episode = plant.reset(w, t0, 1, horizon=horizon)
+    fc = np.asarray(episode.forecast)[:horizon]
+    col = {c: fc[:, FORECAST_CHANNELS.index(c)] for c in FORECAST_CHANNELS}
+    u_nc = jnp.asarray(np.stack([col[c] for c in DISTURBANCES], axis=-1))
+    return MpcProblem(predictor, predictor.init_state(past), u_nc, jnp.asarray(col["p_other"]),
+                      jnp.asarray(col["p_pv"]), config)

@@ -1,0 +1,341 @@
+"""A trust-region SQP for the MPC problem of one step (`jbc.solvers.mpc_problem`), with banded QPs.
+
+Each iteration linearises the predictor's recursion per block at the
+current controls (`jbc.solvers.linearize`: `jax.jacfwd` under `jax.vmap`),
+builds the banded QP (`jbc.solvers.banded_qp`: states as variables,
+``|.|`` exactly by epigraph variables, comfort by L1 slacks) and solves it
+with a `jbc.solvers.qp.QPBackend` (Clarabel by default). The step is
+judged on the exact L1 merit, which is the problem's objective itself
+(`jbc.solvers.mpc_problem.evaluate`: the hard constraints are linear and
+every iterate meets them): accepted when the actual reduction is at least
+``eta`` times the QP's predicted one, and the trust radius (the controls'
+max norm, K) adapts to that ratio.
+
+Curvature (``SqpSettings.curvature``):
+
+- ``"exact"``: the Hessian of the Lagrangian block by block, with the last
+  QP's multipliers (the first QP's from the signs of the grid exchange and
+  of the comfort violations), each block projected onto the PSD cone;
+- ``"bfgs"``: damped (Powell) BFGS per block, a partitioned quasi-Newton
+  method (the paper's SLSQP used dense BFGS);
+- ``"none"``: a sequential LP in the trust region.
+
+Convergence test: the QP's predicted reduction of the merit is at most
+``tol_abs + tol_rel * |merit|``, or the trust radius falls below
+``radius_min``. The budget is ``max_iter`` QPs (12 as the paper), rejected
+steps included; at its end the best iterate is returned with
+`Status.MAX_ITERATIONS`, which is a usable solution.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jbc.models.protocol import RecurrentPredictor
+from jbc.solvers.banded_qp import BandedLayout, state_scale
+from jbc.solvers.clarabel_backend import ClarabelBackend
+from jbc.solvers.linearize import linearize, rollout, step_hessians
+from jbc.solvers.mpc_problem import MpcProblem, evaluate_outputs
+from jbc.solvers.qp import QPBackend
+from jbc.status import Status
+
+__all__ = ["CURVATURES", "SqpSettings", "SqpSolution", "default_backend", "default_controls", "solve"]
+
+CURVATURES = ("exact", "bfgs", "none")
+#: The controls of a cold start (`default_controls`): zones 21, tanks 40, supply 50 degC.
+_COLD_START = np.array([21.0] * 4 + [40.0] * 4 + [50.0])
+
+
+@dataclass(frozen=True)
+class SqpSettings:
+    """How the SQP iterates.
+
+    Attributes:
+      max_iter: QPs at most (>= 1), rejected steps included (12, as the paper).
+      curvature: ``"exact"``, ``"bfgs"`` or ``"none"`` (module docstring).
+      radius: initial trust radius, K (max norm on the controls).
+      radius_max, radius_min: its limits, K; below ``radius_min`` the SQP stops (converged).
+      eta: the least ratio of actual to predicted merit reduction that accepts a step, in (0, 1).
+      tol_abs, tol_rel: the convergence test on the predicted reduction.
+      bfgs_init: the initial per-block BFGS matrix, ``bfgs_init * I``.
+      backend: the QP solver (default: a new `default_backend()`; pass one to reuse its set-up
+        between calls).
+    """
+
+    max_iter: int = 12
+    curvature: str = "bfgs"
+    radius: float = 2.0
+    radius_max: float = 10.0
+    radius_min: float = 1e-3
+    eta: float = 0.1
+    tol_abs: float = 1e-3
+    tol_rel: float = 1e-3
+    bfgs_init: float = 0.1
+    backend: QPBackend | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) or self.max_iter < 1:
+            raise ValueError(f"SqpSettings.max_iter: expected an int >= 1, got {self.max_iter!r}")
+        if self.curvature not in CURVATURES:
+            raise ValueError(f"SqpSettings.curvature: expected one of {CURVATURES}, got {self.curvature!r}")
+        for name in ("radius", "radius_max", "radius_min", "bfgs_init"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"SqpSettings.{name}: expected a finite float > 0, got {v!r}")
+        if not self.radius_min <= self.radius <= self.radius_max:
+            raise ValueError(f"SqpSettings.radius: expected radius_min <= radius <= radius_max, got "
+                             f"{self.radius_min} <= {self.radius} <= {self.radius_max}")
+        if not (isinstance(self.eta, (int, float)) and 0.0 < self.eta < 1.0):
+            raise ValueError(f"SqpSettings.eta: expected a float in (0, 1), got {self.eta!r}")
+        for name in ("tol_abs", "tol_rel"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"SqpSettings.{name}: expected a finite float >= 0, got {v!r}")
+        if self.backend is not None and not isinstance(self.backend, QPBackend):
+            raise ValueError(f"SqpSettings.backend: expected a jbc.solvers.QPBackend, got "
+                             f"{type(self.backend).__name__}")
+
+
+@dataclass(frozen=True)
+class SqpSolution:
+    """What `solve` returns.
+
+    Attributes:
+      u_c: the controls ``[H, 9]`` (degC), admissible.
+      status: `Status.OK` (converged), `Status.MAX_ITERATIONS` (budget spent; usable), or the QP
+        backend's failure on the first QP (then ``u_c`` is the initial guess).
+      message: what ended the iterations.
+      iterations: QPs solved.
+      objective: the merit ``grid + rho * violation`` at ``u_c`` (kW and K summed over blocks).
+      grid: ``sum |p_grid|``. violation: comfort violation in the band the optimiser saw (backed off).
+      comfort_violation: against the comfort band itself (K summed over blocks and zones).
+      constraint_violation: the largest violation of the setpoint ranges and the tank rule (K; 0).
+      y, z, p_grid: predictions ``[H, 8]`` degC, ``[H, 1]`` kW, ``[H]`` kW under ``u_c``.
+      time_s: wall time by part: ``model``, ``derivatives``, ``qp_build``, ``qp_solve``, ``total``.
+      merits: the merit after each QP (the accepted iterate's).
+      radii: the trust radius each QP was solved with (K).
+      ratios: actual over predicted merit reduction of each judged step (accepted when >= ``eta``).
+      qp_iterations: the QP backend's iterations per QP.
+    """
+
+    u_c: np.ndarray
+    status: Status
+    message: str
+    iterations: int
+    objective: float
+    grid: float
+    violation: float
+    comfort_violation: float
+    constraint_violation: float
+    y: np.ndarray
+    z: np.ndarray
+    p_grid: np.ndarray
+    time_s: dict
+    merits: tuple = ()
+    radii: tuple = ()
+    ratios: tuple = ()
+    qp_iterations: tuple = ()
+
+
+def default_backend() -> ClarabelBackend:
+    """Clarabel as the SQP uses it: no equilibration (its QPs are scaled, `jbc.solvers.banded_qp.state_scale`),
+    so that ``solver.update`` reuses the set-up and gives the fresh set-up's result to the last bit, and no
+    iterative refinement (half the time per QP on these QPs, the same iterates to the solver's tolerance).
+    """
+    return ClarabelBackend(equilibrate_enable=False, iterative_refinement_enable=False)
+
+
+def default_controls(horizon: int) -> np.ndarray:
+    """A cold start ``[H, 9]``: zones 21, tanks 40, supply 50 degC (admissible)."""
+    return np.tile(_COLD_START, (int(horizon), 1))
+
+
+@jax.jit
+def _evaluate(problem, u_c):
+    ro = rollout(problem, u_c)
+    return ro, evaluate_outputs(problem, ro.y, ro.z)
+
+
+_linearize = jax.jit(linearize)
+
+
+@jax.jit
+def _curvature(problem, x, u_c, w_f, w_y, w_z):
+    """Per-block Lagrangian Hessians projected onto the PSD cone ``[H, n + 9, n + 9]``."""
+    hess = step_hessians(problem, x, u_c, w_f, w_y, w_z)
+    hess = 0.5 * (hess + jnp.swapaxes(hess, -1, -2))
+    lam, vec = jnp.linalg.eigh(hess)
+    return jnp.einsum("kij,kj,klj->kil", vec, jnp.maximum(lam, 0.0), vec)
+
+
+def _lagrangian_gradients(lin, w_f, w_y, w_z):
+    """Per-block gradients ``[H, n + 9]`` in ``(x_k, u_k)`` of ``w_f . f + w_y . y + w_z . z``, from the Jacobians."""
+    gx = (np.einsum("ki,kij->kj", w_f, lin.fx) + np.einsum("ki,kij->kj", w_y, lin.yx)
+          + np.einsum("ki,kij->kj", w_z, lin.zx))
+    gu = (np.einsum("ki,kij->kj", w_f, lin.fu) + np.einsum("ki,kij->kj", w_y, lin.yu)
+          + np.einsum("ki,kij->kj", w_z, lin.zu))
+    return np.concatenate([gx, gu], axis=-1)
+
+
+def _bfgs_update(B, s, y):
+    """Damped (Powell) BFGS per block: ``B [H, m, m]`` for steps ``s [H, m]`` and gradient changes ``y [H, m]``.
+
+    Blocks with a negligible step keep their matrix.
+    """
+    Bs = np.einsum("kij,kj->ki", B, s)
+    sBs = np.sum(s * Bs, axis=-1)
+    sy = np.sum(s * y, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        theta = np.where(sy >= 0.2 * sBs, 1.0, 0.8 * sBs / (sBs - sy))
+        r = theta[:, None] * y + (1.0 - theta[:, None]) * Bs
+        sr = np.sum(s * r, axis=-1)
+        ok = (sBs > 1e-12 * np.maximum(1.0, np.max(sBs))) & (sr > 0)
+        upd = (np.einsum("ki,kj->kij", r, r) / np.where(ok, sr, 1.0)[:, None, None]
+               - np.einsum("ki,kj->kij", Bs, Bs) / np.where(ok, sBs, 1.0)[:, None, None])
+    return B + np.where(ok[:, None, None], upd, 0.0)
+
+
+@functools.lru_cache(maxsize=16)
+def _layout(horizon: int, n: int, margin) -> BandedLayout:
+    return BandedLayout(horizon, n, tank_margin=margin)
+
+
+def _initial_weights(problem: MpcProblem, ev, n: int):
+    """Multiplier estimates before any QP: ``d|e|/de = sign(e)`` and the penalty's side for comfort."""
+    low, high = problem.config.band
+    rho = problem.config.rho
+    y = np.asarray(ev.y)
+    w_y = rho * ((y > high).astype(float) - (y < low).astype(float))
+    w_z = np.sign(np.asarray(ev.p_grid))[:, None]
+    return np.zeros((y.shape[0], n)), w_y, w_z
+
+
+def _check_problem(problem: MpcProblem) -> None:
+    if not isinstance(problem, MpcProblem):
+        raise ValueError(f"solve: problem: expected an MpcProblem, got {type(problem).__name__}")
+    if not isinstance(problem.predictor, RecurrentPredictor):
+        raise ValueError(f"solve: problem.predictor: the SQP needs a recurrent predictor (a step(state, u) method, "
+                         f"jbc.models.protocol.RecurrentPredictor); {type(problem.predictor).__name__} has none")
+    dtype = jnp.result_type(problem.disturbances)
+    if dtype != jnp.float64:
+        raise ValueError(f"solve: problem.disturbances: the SQP needs float64, got {dtype} (enable it with "
+                         "jax.config.update('jax_enable_x64', True) in your entry point)")
+
+
+def solve(problem: MpcProblem, u0=None, *, settings: SqpSettings = SqpSettings()) -> SqpSolution:
+    """Solve one MPC problem from the initial controls ``u0 [H, 9]`` (default `default_controls`).
+
+    ``u0`` is projected onto the admissible set first. Never raises for a
+    solver outcome: a failed QP is reported in ``status``.
+
+    Raises:
+      ValueError: a bad problem (not float64, a predictor without ``step``) or ``u0`` of the wrong shape.
+    """
+    _check_problem(problem)
+    tic = time.perf_counter()
+    H, cfg = problem.horizon, problem.config
+    u0 = default_controls(H) if u0 is None else np.asarray(u0, dtype=np.float64)
+    if u0.shape != (H, 9):
+        raise ValueError(f"solve: u0: expected shape [{H}, 9] (the horizon's controls), got {list(u0.shape)}")
+    times = dict.fromkeys(("model", "derivatives", "qp_build", "qp_solve"), 0.0)
+
+    def timed(part, fn, *args):
+        t = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        times[part] += time.perf_counter() - t
+        return out
+
+    u = np.asarray(cfg.admissible.project(jnp.asarray(np.nan_to_num(u0, nan=0.0)))[0])
+    ro, ev = timed("model", _evaluate, problem, jnp.asarray(u))
+    merit = float(ev.objective)
+    n = int(ro.x.shape[-1])
+    layout = _layout(H, n, cfg.admissible.tank_hp_margin_k)
+    backend = settings.backend if settings.backend is not None else default_backend()
+    lin = timed("derivatives", _linearize, problem, ro.x, jnp.asarray(u))
+    weights = _initial_weights(problem, ev, n)
+    if settings.curvature == "exact":
+        B = timed("derivatives", _curvature, problem, ro.x, jnp.asarray(u), *map(jnp.asarray, weights))
+    lin_np = jax.tree_util.tree_map(np.asarray, lin)
+    scale = state_scale(lin_np)  # the QP's state scaling, fixed for the problem
+    if settings.curvature == "bfgs":  # bfgs_init * I in the QP's scaled variables
+        B = np.broadcast_to(np.diag(settings.bfgs_init / np.concatenate([scale, np.ones(9)]) ** 2), (H, n + 9, n + 9))
+    elif settings.curvature == "none":
+        B = np.zeros((H, n + 9, n + 9))
+    radius = settings.radius
+    status, message = Status.MAX_ITERATIONS, f"{settings.max_iter} QPs without meeting the convergence test"
+    merits, radii, ratios, qp_iters, iterations = [], [], [], [], 0
+    x_bar, B_np = np.asarray(ro.x), np.array(B)
+    for _ in range(settings.max_iter):
+        t = time.perf_counter()
+        qp = layout.build(lin_np, x_bar, u, B_np, p_other=np.asarray(problem.p_other), p_pv=np.asarray(problem.p_pv),
+                          rho=cfg.rho, band=cfg.band, radius=radius, scale=scale)
+        times["qp_build"] += time.perf_counter() - t
+        t = time.perf_counter()
+        sol = backend.solve(qp)
+        times["qp_solve"] += time.perf_counter() - t
+        iterations += 1
+        qp_iters.append(int(sol.iterations))
+        radii.append(radius)
+        if sol.status not in (Status.OK, Status.ALMOST_SOLVED):
+            status, message = sol.status, f"QP {iterations} failed: {sol.message}"
+            if iterations > 1:  # the iterate so far is admissible and no worse than the start: keep it
+                status = Status.NUMERICAL_ERROR
+            merits.append(merit)
+            break
+        predicted = merit - layout.model_value(sol.x, x_bar, u, B_np, cfg.rho, scale)
+        if predicted <= settings.tol_abs + settings.tol_rel * abs(merit):
+            status, message = Status.OK, f"converged: predicted merit reduction {predicted:.3g} after {iterations} QPs"
+            merits.append(merit)
+            break
+        u_new = np.asarray(cfg.admissible.project(jnp.asarray(layout.controls(sol.x)))[0])
+        ro_new, ev_new = timed("model", _evaluate, problem, jnp.asarray(u_new))
+        ratio = (merit - float(ev_new.objective)) / predicted
+        ratios.append(ratio)
+        step = float(np.max(np.abs(u_new - u)))
+        if ratio >= settings.eta:
+            w = layout.weights(sol.z, scale)
+            v_old, lin_old = np.concatenate([x_bar, u], axis=-1), lin_np
+            u, ro, ev, merit = u_new, ro_new, ev_new, float(ev_new.objective)
+            x_bar = np.asarray(ro.x)
+            lin = timed("derivatives", _linearize, problem, ro.x, jnp.asarray(u))
+            lin_np = jax.tree_util.tree_map(np.asarray, lin)
+            if settings.curvature == "exact":
+                B_np = np.asarray(timed("derivatives", _curvature, problem, ro.x, jnp.asarray(u),
+                                        *map(jnp.asarray, w)))
+            elif settings.curvature == "bfgs":  # x_0 is data: its part of block 0 never moves
+                step_v = (np.concatenate([x_bar, u], axis=-1) - v_old)
+                step_v[0, :n] = 0.0
+                dgrad = _lagrangian_gradients(lin_np, *w) - _lagrangian_gradients(lin_old, *w)
+                dgrad[0, :n] = 0.0
+                B_np = _bfgs_update(B_np, step_v, dgrad)
+        merits.append(merit)
+        if ratio < 0.25:
+            radius = 0.5 * min(radius, max(step, settings.radius_min))
+        elif ratio > 0.75 and step >= 0.99 * radius:
+            radius = min(2.0 * radius, settings.radius_max)
+        if radius < settings.radius_min:
+            status = Status.OK
+            message = f"converged: trust radius {radius:.3g} K below radius_min after {iterations} QPs"
+            break
+    times["total"] = time.perf_counter() - tic
+    return _solution(problem, u, ev, status, message, iterations, times, merits, radii, ratios, qp_iters)
+
+
+def _solution(problem, u, ev, status, message, iterations, times, merits, radii, ratios, qp_iters) -> SqpSolution:
+    lo, hi = problem.config.admissible.bounds()
+    G, h = problem.config.admissible.inequalities()
+    hard = max(float(np.max(np.asarray(lo) - u)), float(np.max(u - np.asarray(hi))),
+               float(np.max(u @ np.asarray(G).T - np.asarray(h))) if np.size(G) else -np.inf, 0.0)
+    return SqpSolution(u_c=u, status=status, message=message, iterations=iterations,
+                       objective=float(ev.objective), grid=float(ev.grid), violation=float(ev.violation),
+                       comfort_violation=float(ev.comfort_violation), constraint_violation=hard,
+                       y=np.asarray(ev.y), z=np.asarray(ev.z), p_grid=np.asarray(ev.p_grid), time_s=dict(times),
+                       merits=tuple(merits), radii=tuple(radii), ratios=tuple(ratios), qp_iterations=tuple(qp_iters))
+

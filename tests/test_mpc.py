@@ -1,0 +1,171 @@
+"""The MPC controller in closed loop: a day on the JAX plant, fallbacks, resume, refused forecasts, the CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jbc.control import Status, run_closed_loop
+from jbc.control.mpc import MpcController
+from jbc.constraints import AdmissibleSet
+from jbc.sims.plant import JaxPlant
+from jbc.solvers import QPSolution, SqpSettings
+from jbc.solvers.sqp import default_backend
+from tests.helpers import const_weather, synthetic_lss_nl
+
+H, N_PAST = 8, 4
+
+
+class _FlakyBackend:
+    """Clarabel, but every QP of the calls listed in ``fail`` (1-based) fails."""
+
+    name = "flaky"
+
+    def __init__(self, fail=()):
+        self.inner, self.fail, self.calls = default_backend(), set(fail), 0
+
+    def solve(self, qp):
+        self.calls += 1
+        if self.calls in self.fail:
+            return QPSolution.failure(qp, Status.NUMERICAL_ERROR, "injected failure")
+        return self.inner.solve(qp)
+
+
+def controller(backend=None, **kw):
+    settings = SqpSettings(max_iter=4, backend=backend)
+    return MpcController(synthetic_lss_nl(0), horizon=H, n_past=N_PAST, settings=settings, **kw)
+
+
+@pytest.fixture(scope="module")
+def weather():
+    return const_weather(t_out=6.0, days=3, start="2017-02-01")
+
+
+def short(ctl, plant=None, **kw):
+    """12 recorded blocks after the past fills, from 2017-02-02 (every short run shares the plant's set-up)."""
+    return run_closed_loop(ctl, plant or JaxPlant(), const_weather(t_out=6.0, days=3, start="2017-02-01"),
+                           start="2017-02-02", n_blocks=12, warmup_blocks=N_PAST, **kw)
+
+
+@pytest.fixture(scope="module")
+def day(weather):
+    """A day of closed loop (after the past fills) on the JAX plant."""
+    return run_closed_loop(controller(), JaxPlant(), weather, start="2017-02-02", n_blocks=96,
+                           warmup_blocks=N_PAST)
+
+
+def test_a_day_of_mpc_on_the_jax_plant(day):
+    tr = day.trajectory
+    status = np.asarray(tr["status"])
+    assert day.n_fallback == 0 and np.all(status == Status.OK)
+    assert set(np.unique(np.asarray(tr["solver_status"]))) <= {Status.OK, Status.MAX_ITERATIONS}
+    u = np.stack([np.asarray(tr[c]) for c in ("sp_zone_1", "sp_zone_2", "sp_zone_3", "sp_zone_4", "sp_tank_1",
+                                              "sp_tank_2", "sp_tank_3", "sp_tank_4", "sp_hp")], axis=1)
+    assert bool(np.all(AdmissibleSet().contains(jnp.asarray(u), tol=1e-6)))
+    assert day.n_projected == 0  # the plan is admissible as it stands
+    assert np.all(np.asarray(tr["solve_time_s"]) > 0) and np.all(np.asarray(tr["iterations"]) >= 1)
+    # what the plan predicted for each applied block, recorded beside what the plant did
+    assert np.all(np.asarray(tr["predicted_p_th"]) > 0)
+    assert np.all(np.isfinite(np.asarray(tr["predicted_p_grid"]))) and np.all(np.asarray(tr["objective"]) > 0)
+
+
+def test_until_the_past_fills_the_fallback_acts(weather):
+    # the same run as `short` with its warm-up recorded (the plant's set-up is shared)
+    res = run_closed_loop(controller(), JaxPlant(), weather, start="2017-02-01 23:00", n_blocks=N_PAST + 12)
+    status = np.asarray(res.trajectory["status"])
+    assert np.all(status[:N_PAST - 1] == Status.FALLBACK) and np.all(status[N_PAST:] == Status.OK)
+
+
+def test_a_failing_qp_falls_back_to_the_previous_plan_and_the_loop_goes_on(weather):
+    # each step solves 1-4 QPs (max_iter 4): failing calls 8-13 fail at least one step's first QP
+    ctl = controller(backend=_FlakyBackend(fail=range(8, 14)))
+    res = short(ctl)
+    tr = res.trajectory
+    status, solver = np.asarray(tr["status"]), np.asarray(tr["solver_status"])
+    assert res.n_fallback >= 1 and np.sum(status == Status.OK) >= 6
+    assert np.all(solver[status == Status.FALLBACK] == Status.NUMERICAL_ERROR)
+    assert res.trajectory.n_steps == 12
+
+
+def test_a_fallback_applies_the_previous_plan_shifted(weather):
+    from jbc.control.protocol import Forecast, Observation
+    from jbc.sims.interface import FORECAST_CHANNELS
+    from jbc.sims.plant import PLANT_CHANNELS
+
+    ctl = controller(backend=_FlakyBackend(fail=range(1, 100)))
+    plan = jnp.asarray(np.linspace(0.0, 1.0, H)[:, None] + np.array([20.0] * 4 + [40.0] * 4 + [50.0]))
+    state = dataclasses.replace(ctl.init(), n_seen=jnp.asarray(N_PAST), plan=plan, has_plan=jnp.asarray(True))
+    values = np.full(len(PLANT_CHANNELS), 20.0)
+    fc = Forecast(jnp.tile(jnp.array([0.0, 6.0, 70.0, 0.0, 0.5]), (H, 1)), FORECAST_CHANNELS)
+    u, new, info = ctl.act(state, Observation(jnp.asarray(values), PLANT_CHANNELS), fc)
+    assert info.status == Status.FALLBACK and info.solver_status == Status.NUMERICAL_ERROR
+    np.testing.assert_array_equal(np.asarray(u), np.asarray(plan[1]))
+    np.testing.assert_array_equal(np.asarray(new.plan[:-1]), np.asarray(plan[1:]))
+
+
+def test_a_solver_that_raises_falls_back(weather):
+    class Raising:
+        name = "raising"
+
+        def solve(self, qp):
+            raise RuntimeError("boom")
+
+    res = short(controller(backend=Raising()))
+    assert res.n_fallback == 12
+    assert np.all(np.asarray(res.trajectory["solver_status"]) == Status.SOLVER_ERROR)
+
+
+def test_an_interrupted_run_resumes_to_identical_results(weather, tmp_path):
+    ckpt = tmp_path / "mpc.h5"
+    ref = short(controller())
+
+    class Stops(MpcController):
+        calls = 0
+
+        def act(self, state, observation, forecast):
+            Stops.calls += 1
+            if Stops.calls == 11:
+                raise KeyboardInterrupt  # as Ctrl-C would, between checkpoints
+            return super().act(state, observation, forecast)
+
+    stopping = Stops(synthetic_lss_nl(0), horizon=H, n_past=N_PAST, settings=SqpSettings(max_iter=4))
+    with pytest.raises(KeyboardInterrupt):
+        short(stopping, checkpoint=ckpt, checkpoint_every=4)
+    assert ckpt.exists()
+    resumed = short(controller(), checkpoint=ckpt, checkpoint_every=4)
+    keep = [c for c in ref.trajectory.channels if c != "solve_time_s"]
+    np.testing.assert_array_equal(np.asarray(resumed.trajectory.array(keep)), np.asarray(ref.trajectory.array(keep)))
+    # another controller (a different back-off) refuses this checkpoint
+    other = controller(config=dataclasses.replace(controller().config, backoff_k=0.5), name="MPC")
+    with pytest.raises(ValueError, match="different run"):
+        short(other, checkpoint=ckpt, checkpoint_every=4)
+
+
+def test_a_nan_or_short_forecast_is_refused_before_the_run(weather):
+    class BadForecast(JaxPlant):
+        def reset(self, *args, **kw):
+            ep = super().reset(*args, **kw)
+            return dataclasses.replace(ep, forecast=ep.forecast.at[5, 1].set(jnp.nan))
+
+    with pytest.raises(ValueError, match="forecast"):
+        short(controller(), BadForecast())
+
+    class ShortForecast(JaxPlant):
+        def reset(self, *args, **kw):
+            ep = super().reset(*args, **kw)
+            return dataclasses.replace(ep, forecast=ep.forecast[:-2])
+
+    with pytest.raises(ValueError, match="forecast"):
+        short(controller(), ShortForecast())
+
+
+def test_bad_controllers_are_refused():
+    with pytest.raises(ValueError, match="recurrent predictor"):
+        MpcController(object())
+    with pytest.raises(ValueError, match="horizon"):
+        MpcController(synthetic_lss_nl(0), horizon=0)
+    with pytest.raises(ValueError, match="settings"):
+        MpcController(synthetic_lss_nl(0), settings={"max_iter": 3})

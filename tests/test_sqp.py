@@ -1,0 +1,248 @@
+"""The MPC problem and its SQP: derivatives against references, the banded QP, the iterations, bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.optimize
+
+from jbc.constraints import LOWER, UPPER, AdmissibleSet
+from jbc.solvers import (MpcConfig, MpcProblem, QPSolution, SqpSettings, chain, default_controls, evaluate,
+                         horizon_jacobian, linearize, rollout, solve)
+from jbc.solvers.banded_qp import state_scale
+from jbc.solvers.linearize import step_hessians
+from jbc.solvers.mpc_problem import band_violation
+from jbc.solvers.sqp import _layout
+from jbc.status import Status
+from tests.helpers import assert_allclose, synthetic_lss_nl, synthetic_problem
+
+H = 8
+_rollout, _linearize = jax.jit(rollout), jax.jit(linearize)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return synthetic_lss_nl(0)
+
+
+@pytest.fixture(scope="module")
+def problem(model):
+    return synthetic_problem(model, H)
+
+
+@pytest.fixture(scope="module")
+def controls():
+    rng = np.random.default_rng(3)
+    u = default_controls(H) + rng.uniform(-1.0, 1.0, size=(H, 9))
+    return jnp.asarray(AdmissibleSet().project(jnp.asarray(u))[0])
+
+
+def test_step_scanned_is_predict_and_rollout(model, problem, controls):
+    u = jnp.concatenate([controls, problem.disturbances], axis=1)
+    y, z = jax.jit(lambda m, x, u: m.predict(x, u))(model, problem.state, u)
+    ro = _rollout(problem, controls)
+    assert_allclose(ro.y, y, rtol=1e-12)
+    assert_allclose(ro.z, z, rtol=1e-12)
+    assert_allclose(ro.x[0], problem.state, rtol=0)
+    ev = jax.jit(evaluate)(problem, controls)
+    assert_allclose(ev.p_grid, problem.p_other + z[:, 0] - problem.p_pv, rtol=1e-12)
+
+
+def test_chained_per_step_jacobians_equal_the_whole_horizon_jacfwd(problem, controls):
+    ro = _rollout(problem, controls)
+    dy, dz = jax.jit(chain)(_linearize(problem, ro.x, controls))
+    ref_y, ref_z = jax.jit(horizon_jacobian)(problem, controls)
+    # the same derivatives by two routes: rounding only
+    assert_allclose(dy, ref_y, rtol=1e-9, atol=1e-12)
+    assert_allclose(dz, ref_z, rtol=1e-9, atol=1e-12)
+    assert np.abs(np.asarray(dy)).max() > 1e-3  # not trivially zero
+
+
+def test_jacobians_and_hessians_against_finite_differences(problem, controls):
+    ro = _rollout(problem, controls)
+    lin = _linearize(problem, ro.x, controls)
+    k, h = 2, 1e-5
+    x_k, u_k, u_nc = ro.x[k], controls[k], problem.disturbances[k]
+
+    @jax.jit
+    def step_z(u):
+        return problem.predictor.step(x_k, jnp.concatenate([u, u_nc]))[2][0]
+
+    eye = np.eye(9)
+    fd = np.array([(step_z(u_k + h * eye[j]) - step_z(u_k - h * eye[j])) / (2 * h) for j in range(9)])
+    # central differences: error O(h^2 * z''') ~ 1e-9 against values ~1e-2
+    assert_allclose(lin.zu[k, 0], fd, rtol=1e-5, atol=1e-8)
+    n = ro.x.shape[1]
+    w_f, w_y, w_z = jnp.zeros((H, n)), jnp.zeros((H, 8)), jnp.ones((H, 1))
+    hess = jax.jit(step_hessians)(problem, ro.x, controls, w_f, w_y, w_z)[k]
+    g = jax.jit(jax.grad(step_z))
+    fd_h = np.stack([(g(u_k + h * eye[j]) - g(u_k - h * eye[j])) / (2 * h) for j in range(9)])
+    assert_allclose(hess[n:, n:], fd_h, rtol=1e-4, atol=1e-7)
+
+
+def test_evaluate_jit_vmap_and_grad(model, problem, controls):
+    """`evaluate` without jit equals jit; under vmap over stacked models equals a loop; its grad equals
+    central differences (the objective is smooth here: the grid exchange keeps its sign at night)."""
+    objective = jax.jit(lambda p, u: evaluate(p, u).objective)
+    assert_allclose(objective(problem, controls), evaluate(problem, controls).objective, rtol=1e-12)
+    other = synthetic_lss_nl(1)
+    models = jax.tree_util.tree_map(lambda *x: jnp.stack(x), model, other)
+    stacked = jax.jit(jax.vmap(lambda m: objective(dataclasses.replace(problem, predictor=m), controls)))(models)
+    loop = [float(objective(dataclasses.replace(problem, predictor=m), controls)) for m in (model, other)]
+    assert_allclose(stacked, loop, rtol=1e-12)
+    g = jax.jit(jax.grad(lambda u: evaluate(problem, u).objective))(controls)
+    d = jnp.zeros_like(controls).at[3, 8].set(1.0)
+    h = 1e-6
+    fd = (objective(problem, controls + h * d) - objective(problem, controls - h * d)) / (2 * h)
+    assert_allclose(g[3, 8], fd, rtol=1e-5)
+
+
+def test_banded_qp_holds_the_current_point_at_the_merit(problem, controls):
+    """At the linearisation point the QP's variables (with t = |grid|, s = violations) are feasible and the
+    QP's objective is the merit: a sign or offset error in any row breaks this."""
+    u = np.asarray(controls)
+    ro = _rollout(problem, controls)
+    lin = jax.tree_util.tree_map(np.asarray, _linearize(problem, ro.x, controls))
+    n = ro.x.shape[1]
+    scale = state_scale(lin)
+    layout = _layout(H, n, 5.0)
+    B = np.zeros((H, n + 9, n + 9))
+    qp = layout.build(lin, np.asarray(ro.x), u, B, p_other=np.asarray(problem.p_other),
+                      p_pv=np.asarray(problem.p_pv), rho=100.0, band=(19.0, 24.0), radius=1.0, scale=scale)
+    ev = jax.jit(evaluate)(problem, controls)
+    v = np.zeros(layout.n_vars)
+    v[layout.iu] = u
+    v[layout.it] = np.abs(np.asarray(ev.p_grid))
+    v[layout.is_] = np.asarray(band_violation(ev.y, 19.0, 24.0))
+    v[layout.ixn] = np.concatenate([np.asarray(ro.x)[1:], lin.f[-1:]]) / scale
+    r = qp.A @ v - qp.b
+    n_eq = qp.cones[0].dim
+    assert np.abs(r[:n_eq]).max() < 1e-9
+    assert r[n_eq:].max() < 1e-9
+    assert np.isclose(qp.objective(v), float(ev.objective), rtol=1e-12)
+    assert np.isclose(layout.model_value(v, np.asarray(ro.x), u, B, 100.0, scale), float(ev.objective), rtol=1e-12)
+
+
+@pytest.mark.parametrize("curvature", ["bfgs", "exact", "none"])
+def test_sqp_decreases_the_merit_and_keeps_every_hard_constraint(problem, curvature):
+    start = float(evaluate(problem, default_controls(H)).objective)
+    sol = solve(problem, settings=SqpSettings(curvature=curvature))
+    assert sol.status in (Status.OK, Status.MAX_ITERATIONS), sol.message
+    assert sol.objective < 0.5 * start
+    assert np.all(np.diff(sol.merits) <= 1e-12)  # the accepted iterates' merits never rise
+    assert sol.constraint_violation <= 1e-9
+    assert bool(np.all(AdmissibleSet().contains(jnp.asarray(sol.u_c), tol=1e-9)))
+    assert sol.u_c.shape == (H, 9) and sol.y.shape == (H, 8) and sol.z.shape == (H, 1)
+    assert set(sol.time_s) == {"model", "derivatives", "qp_build", "qp_solve", "total"}
+    assert_allclose(sol.objective, evaluate(problem, jnp.asarray(sol.u_c)).objective, rtol=1e-12)
+
+
+def test_sqp_against_slsqp_on_a_small_smooth_instance(model):
+    """A second solver on the same NLP: scipy's SLSQP on the epigraph form (controls, t >= |grid|, comfort
+    slacks), from the same start, converged. Both are local methods on a non-convex problem: the SQP must
+    end no worse than SLSQP, and near it (on this night-time instance, where the grid exchange keeps its
+    sign, they end 0.1 % apart)."""
+    Hs = H
+    problem = synthetic_problem(model, Hs, seed=1)
+    sol = solve(problem, settings=SqpSettings(max_iter=100, curvature="exact", tol_abs=1e-9, tol_rel=1e-9))
+    rho, (low, high) = problem.config.rho, problem.config.band
+    G, hvec = (np.asarray(a) for a in AdmissibleSet().inequalities())
+    nu = Hs * 9
+
+    def outputs(u):
+        return rollout(problem, u.reshape(Hs, 9))
+
+    def cons(v):
+        u, t, s = v[:nu], v[nu:nu + Hs], v[nu + Hs:].reshape(Hs, 8)
+        ro = outputs(u)
+        e = problem.p_other + ro.z[:, 0] - problem.p_pv
+        return jnp.concatenate([t - e, t + e, (s - (low - ro.y)).ravel(), (s - (ro.y - high)).ravel(),
+                                (hvec - u.reshape(Hs, 9) @ G.T).ravel()])
+
+    cons_j, jac_j = jax.jit(cons), jax.jit(jax.jacfwd(cons))
+    cost = np.concatenate([np.zeros(nu), np.ones(Hs), rho * np.ones(Hs * 8)])
+    v0 = np.concatenate([default_controls(Hs).ravel(), np.full(Hs, 10.0), np.full(Hs * 8, 1.0)])
+    bounds = [(lo, hi) for lo, hi in zip(np.tile(LOWER, Hs), np.tile(UPPER, Hs))] + [(0, None)] * (Hs * 9)
+    ref = scipy.optimize.minimize(lambda v: cost @ v, v0, jac=lambda v: cost, method="SLSQP", bounds=bounds,
+                                  constraints=[{"type": "ineq", "fun": lambda v: np.asarray(cons_j(v)),
+                                                "jac": lambda v: np.asarray(jac_j(v))}],
+                                  options={"maxiter": 500, "ftol": 1e-10})
+    ref_obj = float(evaluate(problem, jnp.asarray(ref.x[:nu].reshape(Hs, 9))).objective)
+    # 8: "positive directional derivative for linesearch", SLSQP's stop at the limit of its precision
+    assert ref.status in (0, 8), ref.message
+    assert sol.objective <= ref_obj * (1 + 1e-9), (sol.objective, ref_obj)
+    assert sol.objective >= 0.99 * ref_obj, (sol.objective, ref_obj)
+
+
+class _FailingBackend:
+    """A QP backend that fails from its ``fail_from``-th QP on (counting from 1)."""
+
+    name = "failing"
+
+    def __init__(self, fail_from: int):
+        from jbc.solvers.sqp import default_backend
+
+        self.inner, self.fail_from, self.calls = default_backend(), fail_from, 0
+
+    def solve(self, qp):
+        self.calls += 1
+        if self.calls >= self.fail_from:
+            return QPSolution.failure(qp, Status.NUMERICAL_ERROR, "injected failure")
+        return self.inner.solve(qp)
+
+
+def test_a_failing_qp_is_a_status_never_an_exception(problem):
+    u0 = default_controls(H)
+    first = solve(problem, u0, settings=SqpSettings(backend=_FailingBackend(1)))
+    assert first.status == Status.NUMERICAL_ERROR and not first.status.ok and "injected" in first.message
+    assert_allclose(first.u_c, u0, rtol=0)  # nothing solved: the (projected) start comes back
+    later = solve(problem, u0, settings=SqpSettings(backend=_FailingBackend(3)))
+    assert later.status == Status.NUMERICAL_ERROR and later.iterations == 3
+    assert later.objective < float(evaluate(problem, jnp.asarray(u0)).objective)  # the iterate so far is kept
+
+
+def test_the_qp_pattern_is_built_once_and_its_values_updated(problem):
+    from jbc.solvers.sqp import default_backend
+
+    backend = default_backend()
+    sol = solve(problem, settings=SqpSettings(backend=backend, max_iter=6, tol_abs=0.0, tol_rel=0.0))
+    assert backend.n_setups == 1 and backend.n_updates == sol.iterations - 1
+
+
+def test_backoff_tightens_the_band_the_optimiser_sees(model):
+    hot = synthetic_problem(model, H, config=MpcConfig(comfort_c=(19.0, 24.0), backoff_k=1.0))
+    assert hot.config.band == (20.0, 23.0)
+    ev = evaluate(hot, default_controls(H))
+    assert float(ev.violation) >= float(ev.comfort_violation)
+
+
+def test_bad_problems_and_settings_are_refused(model, problem):
+    with pytest.raises(ValueError, match="float64"):
+        solve(dataclasses.replace(problem, disturbances=problem.disturbances.astype(jnp.float32)))
+    with pytest.raises(ValueError, match="u0: expected shape"):
+        solve(problem, np.zeros((H + 1, 9)))
+    with pytest.raises(ValueError, match="recurrent predictor"):
+        solve(dataclasses.replace(problem, predictor=object()))
+    nan = problem.p_other.at[2].set(jnp.nan)
+    with pytest.raises(ValueError, match="MpcProblem.p_other"):
+        MpcProblem(model, problem.state, problem.disturbances, nan, problem.p_pv)
+    with pytest.raises(ValueError, match="MpcProblem.disturbances: expected shape"):
+        MpcProblem(model, problem.state, problem.disturbances[:, :2], problem.p_other, problem.p_pv)
+    with pytest.raises(ValueError, match="MpcProblem.p_pv: expected shape"):
+        MpcProblem(model, problem.state, problem.disturbances, problem.p_other, problem.p_pv[:-1])
+    with pytest.raises(ValueError, match="MpcConfig.rho"):
+        MpcConfig(rho=0.0)
+    with pytest.raises(ValueError, match="MpcConfig.backoff_k"):
+        MpcConfig(backoff_k=2.5)
+    with pytest.raises(ValueError, match="MpcConfig.comfort_c"):
+        MpcConfig(comfort_c=(24.0, 19.0))
+    with pytest.raises(ValueError, match="SqpSettings.curvature"):
+        SqpSettings(curvature="newton")
+    with pytest.raises(ValueError, match="SqpSettings.max_iter"):
+        SqpSettings(max_iter=0)
+    with pytest.raises(ValueError, match="SqpSettings.backend"):
+        SqpSettings(backend="clarabel")

@@ -143,3 +143,18 @@ def test_compare_plants__energyplus(tmp_path, energym_dir):
 def test_calibrate_plant():
     result = load_example("calibrate_plant").main(["--days", "1", "--steps", "3", "--warmup-days", "1"])
     assert len(result.loss_history) >= 3 and result.loss_history[-1] < result.loss_history[0]
+
+
+@pytest.mark.slow  # identification and the SQP are test_readme's, test_sqp's and test_mpc's at small sizes
+def test_mpc_one_problem(capsys):
+    out = load_example("mpc_one_problem").main(["--horizon", "24", "--max-iter", "6"])
+    assert out["status"].ok and out["objective"] < out["start_objective"]
+    assert out["plan"].shape == (24, 9)
+    assert "plan, every 8th block" in capsys.readouterr().out
+
+
+@pytest.mark.slow  # the MPC's closed loop is test_mpc's at a small horizon
+def test_mpc_closed_loop(capsys):
+    out = load_example("mpc_closed_loop").main(["--days", "0.25", "--warmup-days", "1.05", "--horizon", "24"])
+    assert set(out["kpis"]) == {"MPC", "RB 20"} and out["median_step_s"] > 0
+    assert "step time median" in capsys.readouterr().out

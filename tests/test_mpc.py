@@ -169,3 +169,25 @@ def test_bad_controllers_are_refused():
         MpcController(synthetic_lss_nl(0), horizon=0)
     with pytest.raises(ValueError, match="settings"):
         MpcController(synthetic_lss_nl(0), settings={"max_iter": 3})
+
+
+def test_cli_mpc_runs_and_refuses_bad_input(tmp_path, capsys):
+    from jbc.cli import main
+    from jbc.models import save_lss_nl
+
+    model = tmp_path / "m.h5"
+    save_lss_nl(synthetic_lss_nl(0), model)
+    out = tmp_path / "run"
+    code = main(["mpc", "--model", str(model), "--horizon", "8", "--max-iter", "3", "--start", "02-03",
+                 "--days", "0.05", "--warmup-days", "1.02", "--out", str(out), "--quiet"])
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    assert "| MPC m" in printed.out and (out / "mpc_m.h5").is_file() and (out / "kpis.md").is_file()
+    assert not (out / "mpc_m.checkpoint.h5").exists()  # removed once the run is written
+    assert main(["mpc", "--model", str(tmp_path / "absent.h5"), "--out", str(out)]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert main(["mpc", "--model", str(model), "--backoff", "-1", "--out", str(out)]) == 2
+    assert "--backoff" in capsys.readouterr().err
+    (tmp_path / "foreign.h5").write_bytes(b"not hdf5")
+    assert main(["mpc", "--model", str(tmp_path / "foreign.h5"), "--out", str(out)]) == 2
+    assert "error" in capsys.readouterr().err

@@ -37,8 +37,9 @@ def test_readme_has_blocks():
 
 
 def _param(i: int, block: str):
-    # the EnergyPlus block runs EnergyPlus for minutes; tests/test_energyplus_plant.py runs the same loop and replay
-    marks = [pytest.mark.slow] if "EnergyPlusPlant" in block else []
+    # the EnergyPlus block runs EnergyPlus for minutes; tests/test_energyplus_plant.py runs the same loop and replay;
+    # the MPC block compiles a day-ahead SQP (a minute): tests/test_sqp.py and test_mpc.py run its paths
+    marks = [pytest.mark.slow] if "EnergyPlusPlant" in block or "import SqpSettings, solve" in block else []
     return pytest.param(block, id=f"{i}-{_name(block)}", marks=marks)
 
 

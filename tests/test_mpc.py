@@ -163,6 +163,15 @@ def test_a_nan_or_short_forecast_is_refused_before_the_run(weather):
 
 
 def test_bad_controllers_are_refused():
+    import jax
+
+    model = synthetic_lss_nl(0)
+    jax.config.update("jax_enable_x64", False)
+    try:
+        with pytest.raises(ValueError, match="float64"):
+            MpcController(model)
+    finally:
+        jax.config.update("jax_enable_x64", True)
     with pytest.raises(ValueError, match="recurrent predictor"):
         MpcController(object())
     with pytest.raises(ValueError, match="horizon"):

@@ -80,6 +80,9 @@ class MpcController:
     def __init__(self, predictor, *, horizon: int = 96, config: MpcConfig = MpcConfig(),
                  settings: SqpSettings = SqpSettings(), n_past: int = 96, fallback: RuleBased | None = None,
                  name: str | None = None):
+        if not jax.config.jax_enable_x64:
+            raise ValueError("MpcController: the SQP needs float64; enable it with "
+                             "jax.config.update('jax_enable_x64', True) in your entry point")
         if not isinstance(predictor, RecurrentPredictor):
             raise ValueError(f"MpcController: predictor: expected a recurrent predictor (init_state, predict and "
                              f"step; jbc.models.protocol.RecurrentPredictor), got {type(predictor).__name__}")

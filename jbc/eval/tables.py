@@ -22,7 +22,6 @@ ADMISSIBLE_COLUMN = "admissible set"
 # What each column of `jbc.eval.kpi.format_kpi_table` holds, with its unit
 # (paper section 5 and Table 2); ``{low}``/``{high}`` are the comfort band.
 KPI_COLUMN_NOTES: dict[str, str] = {
-    "controller": "the run's controller (RB x: rule-based, zone setpoints x degC)",
     "P (kW)": "mean grid exchange, mean |p_el - p_pv| over the run (paper P), kW; lower is better",
     "P_th (kW)": "mean electric power of the thermal systems: heat pump, tank heaters, pumps, fans (paper P_th), kW",
     "C (K)": ("mean comfort violation: kelvin outside [{low:g}, {high:g}] degC summed over the 8 zones, "
@@ -37,6 +36,9 @@ KPI_COLUMN_NOTES: dict[str, str] = {
                   "(a setpoint clipped to its range or lowered by the tank rule), count; "
                   "0: the controller's actions were applied unchanged"),
     ADMISSIBLE_COLUMN: "the set the runner projected every action onto (labels below)",
+    "fallback": ("recorded blocks where the controller fell back to a safe action (its solver failed, "
+                 "jbc.status.Status.FALLBACK) or raised (Status.ERROR), count"),
+    "controller": "the run's controller (RB x: rule-based, zone setpoints x degC; MPC m: the MPC with model m)",
 }
 
 

@@ -93,7 +93,7 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
         k = control_kpis(res.trajectory)
         kpis[controller.name], results[controller.name] = k, res
         sets[controller.name] = res.admissible  # the controller's own (rule-based: ranges only) or the default
-        extra[controller.name] = {"projected": res.n_projected,
+        extra[controller.name] = {"projected": res.n_projected, "fallback": res.n_fallback,
                                   ADMISSIBLE_COLUMN: admissible_label(sets[controller.name])}
         res.trajectory.to_hdf5(out / f"{name}.h5", attrs={"controller": controller.name, "weather": label,
                                                           "kpis": json.dumps(kpis_as_dict(k)), **plant.metadata()})

@@ -274,7 +274,7 @@ def _cmd_identify(args) -> int:
         plant, weather = _data_source(args, stack)
         done = identify_lss_nl(args.points, args.seed, out=args.out, plant=plant, weather=weather, order=args.order,
                                block_rows=args.block_rows, gamma=args.gamma, alpha=args.alpha,
-                               progress=not args.quiet)
+                               center_targets=args.center_targets, progress=not args.quiet)
     info, meta = done.info, done.metadata
     print(f"LSS-NL (order {args.order}) on {args.points} points, seed {args.seed}, {meta['plant']} plant: "
           f"spectral radius {float(info.spectral_radius_before):.4f}"
@@ -408,6 +408,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--block-rows", type=_count("block rows", 2), default=20, help="N4SID block rows (default 20)")
     p.add_argument("--gamma", type=_positive("gamma"), default=0.1, help="RBF kernel gamma (default 0.1)")
     p.add_argument("--alpha", type=_positive("alpha"), default=1.0, help="ridge alpha (default 1.0)")
+    p.add_argument("--center-targets", action="store_true",
+                   help="fit the ridge to p_th less its mean (far from the data it predicts the mean, not 0; "
+                        "the paper's ridge does not centre)")
     p.add_argument("--out", type=_out_file, default="model.h5", help="model file (default model.h5)")
     plant_args(p)
     p.set_defaults(run=_cmd_identify, lock="file")

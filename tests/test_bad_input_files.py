@@ -429,14 +429,12 @@ def test_checkpoint_with_invalid_carries_is_refused(loop, tmp_path):
         again(lost)
 
 
-def test_checkpoint_of_version_2_still_resumes(loop, tmp_path):
+def test_checkpoint_of_an_older_version_is_refused(loop, tmp_path):
+    """Version 4 added per-step records (solver status, predictions); an older checkpoint cannot resume."""
     path, res, again = loop
-    old = _copy(path, tmp_path, "v2.ckpt.h5")
-    _downgrade(old, "/", 2)
-    np.testing.assert_array_equal(again(old).trajectory.values, res.trajectory.values)
-    with h5py.File(old, "a") as f:  # still checked for finite carries
-        f["carry/0"][0] = np.inf
-    with pytest.raises(ValueError, match="array 'carry/0' holds NaN or inf"):
+    old = _copy(path, tmp_path, "v3.ckpt.h5")
+    _downgrade(old, "/", 3)
+    with pytest.raises(ValueError, match="older jbc .format version 3.*delete it"):
         again(old)
 
 

@@ -241,3 +241,16 @@ def test_bad_input_errors(data):
     # dtype is checked at trace time too: float32 never reaches the solve
     with pytest.raises(ValueError, match="float64"):
         jax.jit(fit_kernel_ridge)(jnp.asarray(x, jnp.float32), y)
+
+
+def test_centred_targets_match_sklearn_on_centred_targets_and_decay_to_the_mean(data):
+    x, y, xq = data
+    model = fit_kernel_ridge(jnp.asarray(x), jnp.asarray(y), center=True)
+    mean = y.mean(axis=0)
+    _, ref = sk_fit_predict(x, y - mean, xq)
+    # the same Cholesky solve as the uncentred case (see the tolerance of the sklearn test above)
+    assert_allclose(predict(model, jnp.asarray(xq)), ref + mean, rtol=1e-9, atol=1e-9)
+    assert_allclose(model.offset, mean, rtol=1e-12)
+    far = jnp.asarray(x[:1] + 1e3)  # far from every centre: the kernel vanishes
+    assert_allclose(predict(model, far)[0], mean, rtol=1e-12)
+    assert_allclose(predict(fit_kernel_ridge(jnp.asarray(x), jnp.asarray(y)), far)[0], 0.0, atol=1e-12)

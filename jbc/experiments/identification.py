@@ -47,7 +47,7 @@ class Identified:
 
 def identify_lss_nl(points: int, seed: int, *, out: str | Path, plant: Plant | None = None, weather=None,
                     order: int = 8, block_rows: int = 20, gamma: float = 0.1, alpha: float = 1.0,
-                    progress: bool = False) -> Identified:
+                    center_targets: bool = False, progress: bool = False) -> Identified:
     """The paper's multisine training set of ``points`` blocks, an LSS-NL fit on it, written to ``out``.
 
     Args:
@@ -55,15 +55,16 @@ def identify_lss_nl(points: int, seed: int, *, out: str | Path, plant: Plant | N
       out: the model file (HDF5, `jbc.models.save_lss_nl`).
       plant: where the data come from (default: the JAX plant).
       weather: a `Weather` or EPW path instead of the seeded synthetic default.
-      order, block_rows, gamma, alpha: `jbc.models.fit_lss_nl`'s.
+      order, block_rows, gamma, alpha, center_targets: `jbc.models.fit_lss_nl`'s.
       progress: a progress bar over data generation.
     """
     traj, meta = datasets.lssnl_training_set(points, seed, weather=weather, plant=plant, progress=progress)
     tic = time.perf_counter()
-    model, info = fit_lss_nl(traj, order=order, block_rows=block_rows, gamma=gamma, alpha=alpha)
+    model, info = fit_lss_nl(traj, order=order, block_rows=block_rows, gamma=gamma, alpha=alpha,
+                             center_targets=center_targets)
     fit_s = time.perf_counter() - tic
     metadata = {"model": "LSS-NL", "points": points, "seed": seed, "order": order, "block_rows": block_rows,
-                "gamma": gamma, "alpha": alpha, "plant": meta["plant"],
+                "gamma": gamma, "alpha": alpha, "center_targets": center_targets, "plant": meta["plant"],
                 "spectral_radius_before": float(info.spectral_radius_before), "stabilized": bool(info.stabilized),
                 "fit_wall_s_with_compile": fit_s, "dataset": meta}
     save_lss_nl(model, out, metadata=metadata)

@@ -13,7 +13,11 @@ on standardised features (the `Standardizer` is part of the model), with the
 paper's ``gamma = 0.1`` and ``alpha = 1.0`` as defaults. This is exactly
 scikit-learn's ``KernelRidge(kernel="rbf", gamma=0.1, alpha=1.0)`` fitted on
 ``StandardScaler``-transformed features: targets are neither centred nor
-scaled, so far from the data the prediction decays to 0.
+scaled, so far from the data the prediction decays to 0. With
+``center=True`` the regression is on the targets less their mean, which is
+added back (``offset``): far from the data the prediction decays to the
+mean instead (an optimiser then finds no "free" regions where the data are
+sparse).
 
 Everything is pure JAX and written for one instance: `fit_kernel_ridge` is
 jittable and vmappable over several datasets of one size, `predict` and
@@ -45,12 +49,15 @@ class KernelRidge(Struct):
       gamma: kernel width ``gamma`` (scalar array), in standardised units.
       x_scaler: maps raw features to standardised ones (the identity when
         fitted with ``standardize=False``).
+      offset: added to every prediction, ``[k]`` (the targets' mean when fitted with
+        ``center=True``) or a scalar; 0 by default.
     """
 
     x_train: jax.Array
     dual_coef: jax.Array
     gamma: jax.Array
     x_scaler: Standardizer
+    offset: jax.Array = 0.0
 
     @property
     def n_features(self) -> int:
@@ -82,6 +89,11 @@ class KernelRidge(Struct):
         if tuple(np.shape(self.x_scaler.mean)) != batch + (d,):
             raise ValueError(f"KernelRidge.x_scaler: expected {d} features (the columns of x_train), got mean "
                              f"of shape {list(np.shape(self.x_scaler.mean))}")
+        k = c_shape[-1]
+        if tuple(np.shape(self.offset)) not in ((), batch + (k,)):
+            raise ValueError(f"KernelRidge.offset: expected a scalar or shape {list(batch + (k,))} (one per target), "
+                             f"got {list(np.shape(self.offset))}")
+        check_array("KernelRidge", "offset", self.offset)
         check_array("KernelRidge", "x_train", self.x_train)
         check_array("KernelRidge", "dual_coef", self.dual_coef)
         check_range("KernelRidge", "gamma", self.gamma, 0.0, float("inf"), lo_open=True, hi_open=True)
@@ -129,7 +141,7 @@ def _as_float64(name: str, v) -> jax.Array:
 
 
 def fit_kernel_ridge(x: jax.Array, y: jax.Array, *, gamma=0.1, alpha=1.0,
-                     standardize: bool = True) -> KernelRidge:
+                     standardize: bool = True, center: bool = False) -> KernelRidge:
     """Fit ``c = (K + alpha I)^{-1} y`` in closed form by Cholesky.
 
     With ``standardize`` the features are standardised first (the scaler is
@@ -147,6 +159,7 @@ def fit_kernel_ridge(x: jax.Array, y: jax.Array, *, gamma=0.1, alpha=1.0,
       gamma: RBF width, > 0, in standardised units (paper: 0.1).
       alpha: ridge penalty, > 0 (paper: 1.0).
       standardize: standardise ``x`` as ``StandardScaler`` would (static).
+      center: regress ``y - mean(y)`` and keep the mean as ``offset`` (static; module docstring).
 
     Returns:
       The fitted `KernelRidge` (``dual_coef`` is ``[N, k]`` even for 1-D ``y``).
@@ -176,11 +189,11 @@ def fit_kernel_ridge(x: jax.Array, y: jax.Array, *, gamma=0.1, alpha=1.0,
         if not bool(jnp.all(jnp.isfinite(y))):
             raise ValueError("y: expected finite values, found NaN or inf")
 
-    return _fit(x, y, gamma, alpha, standardize=standardize)
+    return _fit(x, y, gamma, alpha, standardize=standardize, center=center)
 
 
-@jax.jit(static_argnames="standardize")
-def _fit(x, y, gamma, alpha, *, standardize: bool) -> KernelRidge:
+@jax.jit(static_argnames=("standardize", "center"))
+def _fit(x, y, gamma, alpha, *, standardize: bool, center: bool) -> KernelRidge:
     # one compiled program per shape for eager callers; inlined under an outer jit or vmap
     scaler = fit_standardizer(x) if standardize else identity_standardizer(x.shape[1], x.dtype)
     x_s = scaler.transform(x)
@@ -188,8 +201,9 @@ def _fit(x, y, gamma, alpha, *, standardize: bool) -> KernelRidge:
     K = rbf_kernel(x_s, x_s, gamma)
     # sklearn zeroes the diagonal distances of a Gram matrix: K_ii = 1 exactly
     K = K.at[jnp.arange(n), jnp.arange(n)].set(1.0 + alpha)
-    c = cho_solve(cho_factor(K, lower=True), y)
-    return KernelRidge(x_train=x_s, dual_coef=c, gamma=gamma, x_scaler=scaler)
+    offset = jnp.mean(y, axis=0) if center else jnp.zeros(y.shape[1], y.dtype)
+    c = cho_solve(cho_factor(K, lower=True), y - offset)
+    return KernelRidge(x_train=x_s, dual_coef=c, gamma=gamma, x_scaler=scaler, offset=offset)
 
 
 def _check_query(model: KernelRidge, x: jax.Array) -> jax.Array:
@@ -214,7 +228,7 @@ def predict(model: KernelRidge, x: jax.Array) -> jax.Array:
     lead = x.shape[:-1]
     x_s = model.x_scaler.transform(x.reshape(-1, model.n_features))
     K = rbf_kernel(x_s, model.x_train, model.gamma)  # [M, N]
-    z = jnp.matmul(K, model.dual_coef, precision=_HIGHEST)
+    z = jnp.matmul(K, model.dual_coef, precision=_HIGHEST) + model.offset
     return z.reshape(*lead, model.n_targets)
 
 

@@ -34,8 +34,9 @@ from jbc.models.scaling import Standardizer, fit_standardizer
 from jbc.pytree import Struct
 
 MODEL_FORMAT = "jbc.lss_nl"
-#: 2: every array has its checksum (`jbc._hdf5.write_array`); version 1 files (no checksums) still load.
-MODEL_VERSION = 2
+#: 2: every array has its checksum (`jbc._hdf5.write_array`); 3: the ridge's ``offset`` (centred targets).
+#: Version 1 files (no checksums) and 1-2 files (no offset: 0) still load.
+MODEL_VERSION = 3
 N_U, N_Y = len(signals.MODEL_INPUTS), len(signals.OUTPUTS)
 
 
@@ -142,18 +143,20 @@ def spectral_radius(A) -> np.ndarray:
     return np.max(np.abs(np.linalg.eigvals(a)), axis=-1)
 
 
-def _fit_arrays(u, y, z, *, order, block_rows, gamma, alpha):
+def _fit_arrays(u, y, z, *, order, block_rows, gamma, alpha, center_targets=False):
     u_sc, y_sc = fit_standardizer(u), fit_standardizer(y)
     linear, info = n4sid(u_sc.transform(u), y_sc.transform(y), order=order, block_rows=block_rows)
     u, y, z = after((u, y, z), linear, info)  # one LAPACK call at a time (`jbc._lapack`)
-    ridge = kr.fit_kernel_ridge(jnp.concatenate([u, y], axis=-1), z, gamma=gamma, alpha=alpha)
+    ridge = kr.fit_kernel_ridge(jnp.concatenate([u, y], axis=-1), z, gamma=gamma, alpha=alpha, center=center_targets)
     return LssNl(linear, u_sc, y_sc, ridge), info
 
 
-@functools.partial(jax.jit, static_argnames=("order", "block_rows"))
-def fit_arrays(u, y, z, *, order: int = 8, block_rows: int = 20, gamma=0.1, alpha=1.0) -> tuple[LssNl, N4sidInfo]:
+@functools.partial(jax.jit, static_argnames=("order", "block_rows", "center_targets"))
+def fit_arrays(u, y, z, *, order: int = 8, block_rows: int = 20, gamma=0.1, alpha=1.0,
+               center_targets: bool = False) -> tuple[LssNl, N4sidInfo]:
     """Fit on arrays ``u [T, 12]``, ``y [T, 8]``, ``z [T, 1]`` (float64); jitted, vmappable over datasets."""
-    return _fit_arrays(u, y, z, order=order, block_rows=block_rows, gamma=gamma, alpha=alpha)
+    return _fit_arrays(u, y, z, order=order, block_rows=block_rows, gamma=gamma, alpha=alpha,
+                       center_targets=center_targets)
 
 
 def training_arrays(traj) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -166,8 +169,12 @@ def training_arrays(traj) -> tuple[jax.Array, jax.Array, jax.Array]:
 
 
 def fit_lss_nl(traj, *, order: int = 8, block_rows: int = 20, gamma: float = 0.1,
-               alpha: float = 1.0) -> tuple[LssNl, N4sidInfo]:
-    """Identify an LSS-NL model from a 15-minute training `Trajectory` (needs float64 enabled)."""
+               alpha: float = 1.0, center_targets: bool = False) -> tuple[LssNl, N4sidInfo]:
+    """Identify an LSS-NL model from a 15-minute training `Trajectory` (needs float64 enabled).
+
+    ``center_targets``: the ridge regresses ``p_th`` less its mean (`jbc.models.kernel_ridge`); the
+    paper's (scikit-learn's) ridge does not.
+    """
     if not jax.config.jax_enable_x64:
         raise ValueError("fit_lss_nl: identification needs float64; enable it with "
                          "jax.config.update('jax_enable_x64', True)")
@@ -175,7 +182,8 @@ def fit_lss_nl(traj, *, order: int = 8, block_rows: int = 20, gamma: float = 0.1
     if u.shape[0] <= 2 * block_rows + order + N_U:
         raise ValueError(f"training data: {u.shape[0]} steps; N4SID with block_rows={block_rows} and order={order} "
                          f"needs more than {2 * block_rows + order + N_U}")
-    return fit_arrays(u, y, z, order=order, block_rows=block_rows, gamma=gamma, alpha=alpha)
+    return fit_arrays(u, y, z, order=order, block_rows=block_rows, gamma=gamma, alpha=alpha,
+                      center_targets=center_targets)
 
 
 def stack(models: list[LssNl]) -> LssNl:
@@ -192,7 +200,8 @@ def stack(models: list[LssNl]) -> LssNl:
 #: The arrays of a model file (group ``params``): the model's leaves by their pytree paths.
 _ARRAYS = tuple(f".linear.{k}" for k in "ABCDK") + tuple(f".{sc}.{k}" for sc in ("u_scaler", "y_scaler")
                                                          for k in ("mean", "scale")) \
-    + (".ridge.x_train", ".ridge.dual_coef", ".ridge.gamma", ".ridge.x_scaler.mean", ".ridge.x_scaler.scale")
+    + (".ridge.x_train", ".ridge.dual_coef", ".ridge.gamma", ".ridge.x_scaler.mean", ".ridge.x_scaler.scale",
+       ".ridge.offset")
 
 
 def _leaves(model: LssNl) -> dict[str, np.ndarray]:
@@ -252,7 +261,9 @@ def load_lss_nl(path) -> tuple[LssNl, dict]:
         extra = sorted(set(params) - set(_ARRAYS))
         if extra:
             raise ValueError(f"{where}: damaged model file (unexpected arrays {extra} in 'params')")
-        arrays = {k: read_array(params, k, where, verify=version >= 2) for k in _ARRAYS}
+        arrays = {k: read_array(params, k, where, verify=version >= 2) for k in _ARRAYS
+                  if k != ".ridge.offset" or version >= 3}
+    arrays.setdefault(".ridge.offset", np.zeros(np.shape(arrays[".ridge.dual_coef"])[-1:]))
     if inputs != list(signals.MODEL_INPUTS) or outputs != list(signals.OUTPUTS):
         raise ValueError(f"{where}: the model's channels {inputs} -> {outputs} differ from jbc's "
                          f"{list(signals.MODEL_INPUTS)} -> {list(signals.OUTPUTS)}")
@@ -275,5 +286,5 @@ def _model_from_arrays(arrays: dict[str, np.ndarray], where: str) -> LssNl:
     y_scaler = build(".y_scaler.", lambda: sc(".y_scaler."))
     x_scaler = build(".ridge.x_scaler.", lambda: sc(".ridge.x_scaler."))
     ridge = build(".ridge.", lambda: kr.KernelRidge(a[".ridge.x_train"], a[".ridge.dual_coef"], a[".ridge.gamma"],
-                                                    x_scaler))
+                                                    x_scaler, a[".ridge.offset"]))
     return build(".", lambda: LssNl(linear, u_scaler, y_scaler, ridge))

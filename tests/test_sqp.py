@@ -246,3 +246,15 @@ def test_bad_problems_and_settings_are_refused(model, problem):
         SqpSettings(max_iter=0)
     with pytest.raises(ValueError, match="SqpSettings.backend"):
         SqpSettings(backend="clarabel")
+
+
+def test_the_jax_qp_backend_serves_the_sqp(model):
+    """The SQP over BoxOSQP (pure JAX, first-order) follows Clarabel's iterates to its tolerance."""
+    from jbc.solvers import JaxoptBackend
+
+    small = synthetic_problem(model, 3)
+    ref = solve(small, settings=SqpSettings(max_iter=4))
+    sol = solve(small, settings=SqpSettings(max_iter=4, backend=JaxoptBackend(tol=1e-8, maxiter=20000)))
+    assert sol.iterations == ref.iterations and sol.status == ref.status
+    # ADMM to 1e-8 in the QP's residuals: the merits agree to about 1e-5 after 4 QPs
+    assert_allclose(sol.objective, ref.objective, rtol=1e-4)

@@ -55,16 +55,6 @@ H = 96
 CONVERGED = {"max_iter": 200, "tol_abs": 1e-6, "tol_rel": 1e-6}
 
 
-def hard_violation(problem, u) -> float:
-    """Largest violation of the setpoint ranges and the tank rule by ``u [H, 9]`` (K; 0 when admissible)."""
-    adm = problem.config.admissible
-    lo, hi = (np.asarray(b) for b in adm.bounds())
-    G, h = (np.asarray(a) for a in adm.inequalities())
-    u = np.asarray(u)
-    parts = [np.max(lo - u), np.max(u - hi), np.max(u @ G.T - h) if G.size else -np.inf]
-    return max(0.0, *map(float, parts))
-
-
 def objective(problem, u) -> float:
     return parts(problem, u)[0]
 
@@ -346,7 +336,7 @@ def main(argv=None):
     ip = rows.get("CasADi + IPOPT, exact Hessian")
     for r in rows.values():
         r["objective"], r["grid"], r["violation"] = parts(problem, r["u"])
-        r["hard"] = hard_violation(problem, r["u"])
+        r["hard"] = problem.config.admissible.violation(r["u"])
     print(f"{datetime.date.today()}, {platform.machine()}, {platform.processor() or '?'}, Python "
           f"{platform.python_version()}, jax {jax.__version__}, casadi {casadi.__version__}, "
           f"scipy {scipy.__version__}, "

@@ -25,6 +25,7 @@ from jbc.pytree import Struct, static_field
 __all__ = [
     "AdmissibleSet",
     "COMFORT_BAND_C",
+    "band_violation",
     "HP_INDEX",
     "LOWER",
     "SAFE_ACTION",
@@ -54,6 +55,15 @@ assert np.array_equal(np.arange(len(signals.CONTROLS))[TANK_SLICE], TANK_INDICES
 #: tanks 40, supply 50 degC (admissible).
 SAFE_ACTION = np.array([20.0] * 4 + [40.0] * 4 + [50.0])
 _N = len(signals.CONTROLS)
+
+
+def band_violation(y, low: float, high: float) -> jax.Array:
+    """``max(0, low - y) + max(0, y - high)`` elementwise (K): how far each temperature is outside ``[low, high]``.
+
+    Pure JAX; the KPIs, the MPC's comfort penalty and the runner's running KPIs read it here.
+    """
+    y = jnp.asarray(y)
+    return jnp.maximum(low - y, 0.0) + jnp.maximum(y - high, 0.0)
 
 
 class AdmissibleSet(Struct):
@@ -111,6 +121,17 @@ class AdmissibleSet(Struct):
             gap = u[..., HP_INDEX:HP_INDEX + 1] - self.tank_hp_margin_k - u[..., TANK_SLICE]
             ok = ok & jnp.all(gap >= -tol, axis=-1)
         return ok
+
+    def violation(self, u_c) -> float:
+        """The largest violation (degC, 0 when admissible) of the ranges and the tank rule by controls ``[..., 9]``.
+
+        Host-side (a float), for reporting a solution's feasibility.
+        """
+        u = np.asarray(u_c, dtype=np.float64).reshape(-1, _N)
+        parts = [np.max(LOWER - u), np.max(u - UPPER)]
+        if self.tank_hp_margin_k is not None:
+            parts.append(np.max(u[:, TANK_INDICES] - (u[:, [HP_INDEX]] - self.tank_hp_margin_k)))
+        return max(0.0, *map(float, parts))
 
     def check(self, u_c, *, name: str = "u_c") -> None:
         """Host-side `check_controls` under this set's rule."""

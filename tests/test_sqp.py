@@ -10,12 +10,11 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from jbc.constraints import LOWER, UPPER, AdmissibleSet
+from jbc.constraints import LOWER, UPPER, AdmissibleSet, band_violation
 from jbc.solvers import (MpcConfig, MpcProblem, QPSolution, SqpSettings, chain, default_controls, evaluate,
                          horizon_jacobian, linearize, rollout, solve)
 from jbc.solvers.banded_qp import state_scale
 from jbc.solvers.linearize import step_hessians
-from jbc.solvers.mpc_problem import band_violation
 from jbc.solvers.sqp import _layout
 from jbc.status import Status
 from tests.helpers import assert_allclose, synthetic_lss_nl, synthetic_problem
@@ -135,6 +134,10 @@ def test_sqp_decreases_the_merit_and_keeps_every_hard_constraint(problem, curvat
     assert sol.objective < 0.5 * start
     assert np.all(np.diff(sol.merits) <= 1e-12)  # the accepted iterates' merits never rise
     assert sol.constraint_violation <= 1e-9
+    bad = sol.u_c.copy()
+    bad[2, 5], bad[2, 8] = 52.0, 50.0  # 2 K over the tank range, 7 K over the tank rule
+    assert AdmissibleSet().violation(bad) == pytest.approx(7.0)
+    assert AdmissibleSet(tank_hp_margin_k=None).violation(bad) == pytest.approx(2.0)
     assert bool(np.all(AdmissibleSet().contains(jnp.asarray(sol.u_c), tol=1e-9)))
     assert sol.u_c.shape == (H, 9) and sol.y.shape == (H, 8) and sol.z.shape == (H, 1)
     assert set(sol.time_s) == {"model", "derivatives", "qp_build", "qp_solve", "total"}

@@ -44,7 +44,7 @@ from jbc import calendar
 from jbc._hdf5 import atomic_write, open_checked, read_array, write_array
 from jbc._progress import Progress
 from jbc._validation import check_int
-from jbc.constraints import COMFORT_BAND_C, SAFE_ACTION, AdmissibleSet
+from jbc.constraints import COMFORT_BAND_C, SAFE_ACTION, AdmissibleSet, band_violation
 from jbc.control.protocol import INFO_CHANNELS, Controller, Forecast, Observation, Status, StepInfo
 from jbc.signals import CONTROLS, OUTPUTS, Trajectory
 from jbc.sims.interface import CONTROL_STEP_S, FORECAST_CHANNELS, Episode, Plant
@@ -388,7 +388,7 @@ class RunningKpis:
         self.n += 1
         self.grid += abs(float(values[self._el] - values[self._pv]))
         self.thermal += float(values[self._th])
-        self.comfort += float(np.sum(np.maximum(t - high, 0.0) + np.maximum(low - t, 0.0)))
+        self.comfort += float(jnp.sum(band_violation(t, low, high)))
         self.step_s.append(float(info_row[INFO_CHANNELS.index("solve_time_s")]))
 
     def text(self) -> str:

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc import signals
-from jbc.constraints import COMFORT_BAND_C
+from jbc.constraints import COMFORT_BAND_C, band_violation
 from jbc.eval.tables import format_table
 from jbc.signals import Trajectory
 from jbc.pytree import Struct
@@ -62,7 +62,7 @@ def control_kpis_from_arrays(t_zone, p_el, p_pv, p_th, *, step_s: float = 900.0,
     Pure JAX: jittable, vmappable over runs, differentiable almost everywhere.
     """
     low, high = comfort_c
-    excess = jnp.maximum(t_zone - high, 0.0) + jnp.maximum(low - t_zone, 0.0)  # [N, 8]
+    excess = band_violation(t_zone, low, high)  # [N, 8]
     n = t_zone.shape[0]
     c = excess.sum(axis=1).mean()
     n_out = jnp.sum((t_zone > high) | (t_zone < low))

@@ -26,7 +26,7 @@ import numpy as np
 
 from jbc import signals
 from jbc._validation import check_array
-from jbc.constraints import COMFORT_BAND_C, AdmissibleSet
+from jbc.constraints import COMFORT_BAND_C, AdmissibleSet, band_violation
 from jbc.pytree import Struct, static_field
 
 __all__ = ["MpcConfig", "MpcEvaluation", "MpcProblem", "evaluate", "model_inputs"]
@@ -134,11 +134,6 @@ class MpcEvaluation(Struct):
 def model_inputs(problem: MpcProblem, u_c: jax.Array) -> jax.Array:
     """The predictor's inputs ``u [H, 12]`` (``u_c``, then the forecast disturbances)."""
     return jnp.concatenate([u_c, jnp.asarray(problem.disturbances, u_c.dtype)], axis=-1)
-
-
-def band_violation(y: jax.Array, low: float, high: float) -> jax.Array:
-    """``max(0, low - y) + max(0, y - high)`` elementwise (K)."""
-    return jnp.maximum(low - y, 0.0) + jnp.maximum(y - high, 0.0)
 
 
 def evaluate_outputs(problem: MpcProblem, y: jax.Array, z: jax.Array) -> MpcEvaluation:

@@ -329,10 +329,7 @@ def solve(problem: MpcProblem, u0=None, *, settings: SqpSettings = SqpSettings()
 
 
 def _solution(problem, u, ev, status, message, iterations, times, merits, radii, ratios, qp_iters) -> SqpSolution:
-    lo, hi = problem.config.admissible.bounds()
-    G, h = problem.config.admissible.inequalities()
-    hard = max(float(np.max(np.asarray(lo) - u)), float(np.max(u - np.asarray(hi))),
-               float(np.max(u @ np.asarray(G).T - np.asarray(h))) if np.size(G) else -np.inf, 0.0)
+    hard = problem.config.admissible.violation(u)
     return SqpSolution(u_c=u, status=status, message=message, iterations=iterations,
                        objective=float(ev.objective), grid=float(ev.grid), violation=float(ev.violation),
                        comfort_violation=float(ev.comfort_violation), constraint_violation=hard,

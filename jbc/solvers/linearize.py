@@ -21,8 +21,7 @@ from jax.flatten_util import ravel_pytree
 from jbc.pytree import Struct
 from jbc.solvers.mpc_problem import MpcProblem, model_inputs
 
-__all__ = ["Linearization", "Rollout", "chain", "horizon_jacobian", "linearize", "rollout", "step_gradients",
-           "step_hessians"]
+__all__ = ["Linearization", "Rollout", "chain", "horizon_jacobian", "linearize", "rollout", "step_hessians"]
 
 
 class Rollout(Struct):
@@ -113,14 +112,6 @@ def step_hessians(problem: MpcProblem, x: jax.Array, u_c: jax.Array, w_f: jax.Ar
     weighted = _weighted_step(problem, x.shape[-1])
     v = jnp.concatenate([x, u_c], axis=-1)
     return jax.vmap(jax.hessian(weighted))(v, jnp.asarray(problem.disturbances), w_f, w_y, w_z)
-
-
-def step_gradients(problem: MpcProblem, x: jax.Array, u_c: jax.Array, w_f: jax.Array, w_y: jax.Array,
-                   w_z: jax.Array) -> jax.Array:
-    """Per-block gradients ``[H, n + 9]`` of the weighted sum of `step_hessians` (for quasi-Newton updates)."""
-    weighted = _weighted_step(problem, x.shape[-1])
-    v = jnp.concatenate([x, u_c], axis=-1)
-    return jax.vmap(jax.grad(weighted))(v, jnp.asarray(problem.disturbances), w_f, w_y, w_z)
 
 
 def chain(lin: Linearization) -> tuple[jax.Array, jax.Array]:

@@ -1,4 +1,5 @@
-"""The closed-loop runner: both paths agree, any plant of the protocol, checkpoints resume exactly, failures are data."""
+"""The closed-loop runner: both paths agree, any plant of the protocol, checkpoints resume exactly (by replay
+where the plant cannot save its state), failures are data."""
 
 from __future__ import annotations
 
@@ -119,9 +120,54 @@ def test_rollout_is_the_scan_and_jits(setup):
     assert_allclose(values, ref.trajectory.values[:, :len(plant.PLANT_CHANNELS)], rtol=1e-12, atol=1e-10)
 
 
-def test_a_plant_that_cannot_resume_refuses_a_checkpoint(setup, tmp_path):
-    with pytest.raises(ValueError, match="checkpoint: the Python plant cannot resume"):
-        run(RULE_BASED["rb20"], setup, on=PythonPlant(), checkpoint=tmp_path / "x.h5")
+def _crash_after_checkpoints(monkeypatch, n):
+    """Make the run raise KeyboardInterrupt right after its n-th checkpoint, as a killed run; undo with the return."""
+    real_save = runner_mod._save_checkpoint
+    saves = []
+
+    def crash(*args, **kwargs):
+        real_save(*args, **kwargs)
+        saves.append(1)
+        if len(saves) == n:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner_mod, "_save_checkpoint", crash)
+    return lambda: monkeypatch.setattr(runner_mod, "_save_checkpoint", real_save)
+
+
+def test_a_plant_that_cannot_resume_replays_its_checkpoint(setup, tmp_path, monkeypatch):
+    """A plant whose state cannot be saved (as EnergyPlus') resumes by replaying the recorded actions."""
+    rb = RULE_BASED["rb21"]
+    ref = run(rb, setup, on=PythonPlant())
+    path = tmp_path / "x.h5"
+    undo = _crash_after_checkpoints(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run(rb, setup, on=PythonPlant(), checkpoint=path)
+    undo()
+    calls = []
+    replaying = PythonPlant()
+    real_advance = replaying.advance
+    replaying.advance = lambda *a: calls.append(a[-1]) or real_advance(*a)
+    resumed = run(rb, setup, on=replaying, checkpoint=path)
+    total = N + WARM
+    assert calls == list(range(2 * EVERY)) + list(range(2 * EVERY, total))  # replayed, then run
+    plant_cols = len(plant.PLANT_CHANNELS)
+    assert_allclose(resumed.trajectory.values[:, :plant_cols], ref.trajectory.values[:, :plant_cols], rtol=0, atol=0)
+    # a plant that does not repeat the recorded blocks is refused, naming the block and channel
+    undo = _crash_after_checkpoints(monkeypatch, 1)
+    with pytest.raises(KeyboardInterrupt):
+        run(rb, setup, on=PythonPlant(), checkpoint=tmp_path / "y.h5")
+    undo()
+    other = PythonPlant()  # the same start, then zone 1 a millikelvin warmer from block 1 on
+    exact_advance = other.advance
+
+    def warmer_advance(inputs, state, u_c, block):
+        state, values = exact_advance(inputs, state, u_c, block)
+        return state, values + 1e-3 * (block >= 1) * (np.arange(values.size) == plant.PLANT_CHANNELS.index("t_zone_1"))
+
+    other.advance = warmer_advance
+    with pytest.raises(ValueError, match=r"did not repeat the recorded run: block 1, t_zone_1"):
+        run(rb, setup, on=other, checkpoint=tmp_path / "y.h5")
     with pytest.raises(ValueError, match="use_scan: .* cannot run inside lax.scan"):
         run(RULE_BASED["rb20"], setup, on=PythonPlant(), use_scan=True)
 
@@ -148,19 +194,10 @@ def test_open_loop_controls_equal_the_closed_loop(setup):
 def test_checkpoint_resume_is_identical(setup, tmp_path, monkeypatch):
     ref = run(RULE_BASED["rb21"], setup)
     path = tmp_path / "run.h5"
-    real_save = runner_mod._save_checkpoint
-    saves = []
-
-    def crash_after_second(*args, **kwargs):
-        real_save(*args, **kwargs)
-        saves.append(1)
-        if len(saves) == 2:
-            raise KeyboardInterrupt  # the run is killed right after a checkpoint
-
-    monkeypatch.setattr(runner_mod, "_save_checkpoint", crash_after_second)
+    undo = _crash_after_checkpoints(monkeypatch, 2)  # the run is killed right after its second checkpoint
     with pytest.raises(KeyboardInterrupt):
         run(RULE_BASED["rb21"], setup, checkpoint=path)
-    monkeypatch.setattr(runner_mod, "_save_checkpoint", real_save)
+    undo()
     resumed = run(RULE_BASED["rb21"], setup, checkpoint=path)
     plant_cols = len(plant.PLANT_CHANNELS)
     assert_allclose(resumed.trajectory.values[:, :plant_cols], ref.trajectory.values[:, :plant_cols], rtol=0, atol=0)

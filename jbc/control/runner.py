@@ -21,8 +21,10 @@ recorded as `Status.ERROR`, the safe action is applied, and the run ends
 with a warning that counts such blocks. Every ``checkpoint_every``
 blocks the state is written to an HDF5 checkpoint (atomically); a run
 started again with the same arguments resumes from it and ends with
-identical results (plants whose state lives outside Python, as
-EnergyPlus', cannot resume and refuse a checkpoint).
+identical results. A plant whose state lives outside Python (EnergyPlus')
+resumes by replay: it is started again and driven through the recorded
+actions, each block checked against the recorded values, and the
+controller goes on from its saved state.
 """
 
 from __future__ import annotations
@@ -200,7 +202,7 @@ def _load_checkpoint(path: Path, fingerprint: str, carry_template):
     Checked: the format version (4: older ones hold fewer records), the
     run's fingerprint, every array's checksum, the rows against
     ``next_block``, and each carry leaf's shape against ``carry_template``
-    and its values finite.
+    and its values finite (NaN only where the template has NaN).
     """
     where = f"checkpoint {path}"
     with open_checked(path, "checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION,
@@ -233,7 +235,8 @@ def _load_checkpoint(path: Path, fingerprint: str, carry_template):
             if a.shape != t.shape:
                 raise ValueError(f"{where}: array 'carry/{i}' has shape {list(a.shape)}, expected {list(t.shape)} "
                                  "(the run's state); the file is damaged")
-            if np.issubdtype(a.dtype, np.inexact) and not np.isfinite(a).all():
+            # NaN only where the run's start has it too (the channels a plant never records, as EnergyPlus')
+            if np.issubdtype(a.dtype, np.inexact) and not (np.isfinite(a) | np.isnan(np.asarray(t))).all():
                 raise ValueError(f"{where}: array 'carry/{i}' holds NaN or inf (the run's state); the file is damaged")
             loaded.append(jnp.asarray(a, dtype=t.dtype))
     return next_block, jax.tree_util.tree_unflatten(treedef, loaded), values, info, complete
@@ -287,9 +290,6 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
     if use_scan and not jittable:
         raise ValueError(f"run_closed_loop: use_scan: {getattr(controller, 'name', 'the controller')} on the "
                          f"{plant.name} cannot run inside lax.scan (both must be jittable)")
-    if checkpoint is not None and not plant.resumable:
-        raise ValueError(f"run_closed_loop: checkpoint: the {plant.name} cannot resume a run from a saved state; "
-                         "run without a checkpoint")
     w = as_weather(weather)
     t_start = start_seconds(start, w)
     total = warmup_blocks + n_blocks
@@ -304,23 +304,31 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
         _check_forecast(episode, total + horizon, plant.name)
         carry = initial_carry(controller, episode)
         b, values_rows, info_rows = 0, [], []
+        advance = _advance_jit if plant.jittable else (lambda p, *args: p.advance(*args))
         ckpt = Path(checkpoint) if checkpoint is not None else None
         if ckpt is not None:
             # a controller outside the scan may say what identifies it (`fingerprint() -> (pytree, text)`)
             tree, text = controller.fingerprint() if hasattr(controller, "fingerprint") else ((), "")
-            fingerprint = _fingerprint(plant, episode.inputs, controller if use_scan else tree, episode.state,
+            # a plant that keeps its state outside Python has no inputs to hash: its forecasts and metadata stand in
+            trees = (episode.inputs, controller if use_scan else tree, episode.state)
+            # a plant that keeps its state outside Python is no pytree: its forecasts and metadata stand in for it
+            trees, about = ((plant,) + trees, "") if plant.resumable else \
+                (trees + (np.asarray(episode.forecast),), f"|{sorted(plant.metadata().items())}")
+            fingerprint = _fingerprint(*trees,
                                        extra=f"{getattr(controller, 'name', type(controller).__name__)}|{n_blocks}|"
                                              f"{warmup_blocks}|{checkpoint_every}|{admissible}|{use_scan}|{t_run}|"
-                                             f"{text}")
+                                             f"{text}{about}")
             if ckpt.exists():
                 b, carry, v, i, _ = _load_checkpoint(ckpt, fingerprint, carry)
                 values_rows, info_rows = list(v), list(i)
+                if not plant.resumable and b < total:
+                    bar.note(f"replaying {b} recorded blocks")
+                    carry = (_replay(plant, episode, values_rows, advance, ckpt),) + tuple(carry[1:])
                 bar.bar.update(b)  # resumed: done before, not timed
         bar.note("compiling" if plant.jittable else "running")
         running = RunningKpis(plant.channels)
         for v, i, k in zip(values_rows, info_rows, range(len(values_rows))):  # resumed rows count too
             running.add(np.asarray(v), np.asarray(i), recorded=k >= warmup_blocks)
-        advance = _advance_jit if plant.jittable else (lambda p, *args: p.advance(*args))
         while b < total:
             n = min(checkpoint_every, total - b)
             if use_scan:
@@ -355,6 +363,31 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
         warnings.warn(f"run_closed_loop: {getattr(controller, 'name', type(controller).__name__)}: {n_error} of "
                       f"{total} blocks recorded Status.ERROR ({Status.ERROR.message})", RuntimeWarning, stacklevel=2)
     return result
+
+
+#: replayed values must match the recorded ones to this (relative and absolute): a deterministic plant repeats
+#: itself to rounding, while another model, weather or warm-up differs by far more
+REPLAY_TOLERANCE = 1e-6
+
+
+def _replay(plant: Plant, episode: Episode, values_rows, advance, where: Path):
+    """Drive a freshly reset plant through the recorded actions; its state after the last one.
+
+    Each block's values are checked against the recorded ones (`REPLAY_TOLERANCE`); a plant that does not
+    repeat itself is refused, since the rest of the run would continue another trajectory.
+    """
+    n_u = len(CONTROLS)
+    state = episode.state
+    for k, row in enumerate(values_rows):
+        state, values = advance(plant, episode.inputs, state, jnp.asarray(row[:n_u]), k)
+        values = np.asarray(values, float)
+        bad = ~np.isclose(values, row, rtol=REPLAY_TOLERANCE, atol=REPLAY_TOLERANCE, equal_nan=True)
+        if bad.any():
+            c = int(np.argmax(bad))
+            raise ValueError(f"checkpoint {where}: the {plant.name} did not repeat the recorded run: block {k}, "
+                             f"{plant.channels[c]} is {values[c]!r}, recorded {row[c]!r}; the plant, its model or "
+                             "its weather changed since the checkpoint: delete it to start the run again")
+    return state
 
 
 def _check_forecast(episode: Episode, rows: int, plant_name: str) -> None:

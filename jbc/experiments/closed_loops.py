@@ -7,9 +7,9 @@ Table 2 columns plus energy totals, each row with the admissible set its
 actions were projected onto) with its legend as Markdown, and, when more
 than one controller ran, the controllers compared in one figure (grid
 exchange against comfort violation, as the paper's control results).
-Runs on a resumable plant checkpoint to ``<out>/<name>.checkpoint.h5``
-and resume from it when started again; the checkpoint is removed once the
-run is written.
+Runs checkpoint to ``<out>/<name>.checkpoint.h5`` and resume from it when
+started again (on EnergyPlus by replaying the recorded blocks,
+`jbc.control.runner`); the checkpoint is removed once the run is written.
 """
 
 from __future__ import annotations
@@ -87,7 +87,7 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
     out.mkdir(parents=True, exist_ok=True)
     kpis, results, extra, sets = {}, {}, {}, {}
     for name, controller in controllers.items():
-        ckpt = out / f"{name}.checkpoint.h5" if plant.resumable else None
+        ckpt = out / f"{name}.checkpoint.h5"
         res = run_closed_loop(controller, plant, weather, start=start, n_blocks=n_blocks, warmup_blocks=warm,
                               checkpoint=ckpt, progress=progress)
         k = control_kpis(res.trajectory)
@@ -98,8 +98,7 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
         res.trajectory.to_hdf5(out / f"{name}.h5", attrs={"controller": controller.name, "weather": label,
                                                           "kpis": json.dumps(kpis_as_dict(k)), **plant.metadata()})
         plot_closed_loop(res.trajectory, out / f"{name}.png", title=f"{controller.name} - {plant.name} - {label}")
-        if ckpt is not None:
-            ckpt.unlink(missing_ok=True)
+        ckpt.unlink(missing_ok=True)
     first = calendar.to_datetime64(float(next(iter(results.values())).trajectory.start_s) - CONTROL_STEP_S,
                                    w.location.utc_offset_h)
     period = f"{label}, {days:g} days from {first} (local standard time)"

@@ -72,7 +72,9 @@ class Plant(Protocol):
       recorded_channels: the `channels` that hold data (the others are NaN).
       control_step_s, plant_step_s: block length and internal step, s.
       jittable: `advance` is pure JAX, so a closed loop can run in one `lax.scan`.
-      resumable: a run can restart from a saved ``state`` (checkpoints).
+      resumable: a run can restart from a saved ``state`` (checkpoints); a
+        plant that cannot resumes a checkpointed run by replaying its
+        recorded actions, so its runs must be deterministic.
     """
 
     name: str

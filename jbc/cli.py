@@ -215,7 +215,8 @@ def _cmd_mpc(args) -> int:
     with contextlib.ExitStack() as stack:
         plant = _plant(args, stack)
         weather, label = _simulation_weather(args)
-        name, controller = mpc_controller(args.model, backoff_k=args.backoff, horizon=args.horizon,
+        name, controller = mpc_controller(args.model, backoff_k=args.backoff, support_min=args.support_min,
+                                          horizon=args.horizon,
                                           max_iter=args.max_iter, curvature=args.curvature)
         runs = run_controllers({name: controller}, plant, weather, start=args.start, days=args.days,
                                warmup_days=args.warmup_days, out=args.out, weather_label=label,
@@ -369,6 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", type=Path, required=True, help="an LSS-NL model file (jbc identify)")
     p.add_argument("--backoff", type=_number_at_least(0.0, "back-off in K"), default=0.0,
                    help="comfort back-off, K: the optimiser sees [19 + K, 24 - K] (default 0, as the paper)")
+    p.add_argument("--support-min", type=_number_at_least(0.0, "kernel density"), default=0.0,
+                   help="keep each planned block where the model's ridge has training data: a soft lower bound "
+                        "on its kernel density (a training point counts 1 at itself; default 0: off, as the paper)")
     p.add_argument("--horizon", type=_count("blocks"), default=96, help="prediction horizon, blocks (default 96)")
     p.add_argument("--max-iter", type=_count("QPs"), default=12, help="SQP iterations per step (default 12)")
     p.add_argument("--curvature", choices=("bfgs", "exact", "none"), default="bfgs",

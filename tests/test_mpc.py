@@ -142,6 +142,12 @@ def test_an_interrupted_run_resumes_to_identical_results(weather, tmp_path):
     other = controller(config=dataclasses.replace(controller().config, backoff_k=0.5), name="MPC")
     with pytest.raises(ValueError, match="different run"):
         short(other, checkpoint=ckpt, checkpoint_every=4)
+    # and so does one with the support guard on; an unguarded controller identifies itself as before the
+    # guard existed (no support fields), so that runs checkpointed then resume
+    guarded = controller(config=dataclasses.replace(controller().config, support_min=1.0), name="MPC")
+    assert "support" in guarded.fingerprint()[1] and "support" not in controller().fingerprint()[1]
+    with pytest.raises(ValueError, match="different run"):
+        short(guarded, checkpoint=ckpt, checkpoint_every=4)
 
 
 def test_a_nan_or_short_forecast_is_refused_before_the_run(weather):
@@ -197,6 +203,8 @@ def test_cli_mpc_runs_and_refuses_bad_input(tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
     assert main(["mpc", "--model", str(model), "--backoff", "-1", "--out", str(out)]) == 2
     assert "--backoff" in capsys.readouterr().err
+    assert main(["mpc", "--model", str(model), "--support-min", "-1", "--out", str(out)]) == 2
+    assert "--support-min" in capsys.readouterr().err
     (tmp_path / "foreign.h5").write_bytes(b"not hdf5")
     assert main(["mpc", "--model", str(tmp_path / "foreign.h5"), "--out", str(out)]) == 2
     assert "error" in capsys.readouterr().err

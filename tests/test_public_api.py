@@ -28,7 +28,7 @@ PUBLIC = {
     ],
     "jbc.models": [
         "KernelRidge", "LinearStateSpace", "LssNl", "MODEL_CHANNELS", "N4sidInfo", "Predictor", "RecurrentPredictor",
-        "Standardizer", "filter_state", "fit_kernel_ridge", "fit_lss_nl", "fit_standardizer", "kalman_gain",
+        "Standardizer", "SupportedPredictor", "filter_state", "fit_kernel_ridge", "fit_lss_nl", "fit_standardizer", "kalman_gain",
         "load_lss_nl", "n4sid", "predict_grad", "rbf_kernel", "save_lss_nl", "simulate", "simulate_states",
     ],
     "jbc.control": [
@@ -74,10 +74,10 @@ def test_protocols_are_met_by_their_implementations():
     assert all(hasattr(EnergyPlusPlant, m) for m in ("reset", "advance", "simulate", "metadata", "jittable"))
     assert isinstance(jbc.RULE_BASED["rb20"], jbc.Controller)
     assert issubclass(jbc.LssNl, jbc.Predictor)
-    from jbc.models import RecurrentPredictor
+    from jbc.models import RecurrentPredictor, SupportedPredictor
     from tests.helpers import synthetic_lss_nl
 
-    assert isinstance(synthetic_lss_nl(0), RecurrentPredictor)
+    assert isinstance(synthetic_lss_nl(0), RecurrentPredictor) and isinstance(synthetic_lss_nl(0), SupportedPredictor)
     assert isinstance(jbc.MpcController(synthetic_lss_nl(0)), jbc.Controller)
 
 

@@ -34,6 +34,15 @@ def problem(model):
 
 
 @pytest.fixture(scope="module")
+def guarded(problem, controls):
+    """The problem with the support guard at the median support of ``controls``: half the blocks fall short."""
+    u = jnp.concatenate([controls, problem.disturbances], axis=1)
+    y, _ = problem.predictor.predict(problem.state, u)
+    r = jax.vmap(problem.predictor.support)(u, y)
+    return dataclasses.replace(problem, config=MpcConfig(support_min=float(jnp.median(r))))
+
+
+@pytest.fixture(scope="module")
 def controls():
     rng = np.random.default_rng(3)
     u = default_controls(H) + rng.uniform(-1.0, 1.0, size=(H, 9))
@@ -83,6 +92,55 @@ def test_jacobians_and_hessians_against_finite_differences(problem, controls):
     assert_allclose(hess[n:, n:], fd_h, rtol=1e-4, atol=1e-7)
 
 
+def test_support_is_the_kernel_density_and_its_jacobian_matches_finite_differences(model, guarded, controls):
+    ridge = model.ridge
+    u = jnp.concatenate([controls, guarded.disturbances], axis=1)
+    y, _ = model.predict(guarded.state, u)
+    w = np.concatenate([np.asarray(u), np.asarray(y)], axis=1)
+    xs = (w - np.asarray(ridge.x_scaler.mean)) / np.asarray(ridge.x_scaler.scale)
+    d2 = ((xs[:, None, :] - np.asarray(ridge.x_train)[None]) ** 2).sum(-1)
+    ref = np.exp(-float(ridge.gamma) * d2).sum(1)
+    # the norm expansion against direct differences: rounding of O(eps * |x|^2) in the exponent
+    assert_allclose(jax.vmap(model.support)(u, y), ref, rtol=1e-10)
+    ev = jax.jit(evaluate)(guarded, controls)
+    s_min = guarded.config.support_min
+    assert_allclose(ev.support_deficit, np.maximum(s_min - ref, 0.0).sum(), rtol=1e-10)
+    assert 0 < float(ev.support_deficit) and np.isclose(float(ev.objective - ev.grid - 100.0 * ev.violation),
+                                                        float(ev.support_deficit), rtol=1e-12)
+    ro = _rollout(guarded, controls)
+    assert_allclose(ro.r[:, 0], ref, rtol=1e-10)
+    lin = _linearize(guarded, ro.x, controls)
+    k, h, x_k, u_nc = 2, 1e-5, ro.x[2], guarded.disturbances[2]
+
+    @jax.jit
+    def support_of(u):
+        full = jnp.concatenate([u, u_nc])
+        return model.support(full, model.step(x_k, full)[1])
+
+    eye = np.eye(9)
+    fd = np.array([(support_of(controls[k] + h * eye[j]) - support_of(controls[k] - h * eye[j])) / (2 * h)
+                   for j in range(9)])
+    assert_allclose(lin.ru[k, 0], fd, rtol=1e-5, atol=1e-8)  # central differences, as for z above
+    with pytest.raises(ValueError, match="MpcConfig.support_min"):
+        MpcConfig(support_min=-1.0)
+    with pytest.raises(ValueError, match="MpcConfig.support_rho"):
+        MpcConfig(support_rho=0.0)
+    no_support = dataclasses.make_dataclass("Plain", [])()
+    with pytest.raises(ValueError, match="needs a predictor with a support"):
+        dataclasses.replace(guarded, predictor=no_support)
+
+
+def test_the_support_guard_lifts_the_plans_support(problem, guarded):
+    """The guarded SQP's plan falls short of support_min by less than the unguarded plan does, and its merit
+    includes the support penalty as `evaluate` computes it."""
+    free = solve(problem, settings=SqpSettings(curvature="exact"))
+    kept = solve(guarded, settings=SqpSettings(curvature="exact"))
+    free_deficit = float(evaluate(guarded, jnp.asarray(free.u_c)).support_deficit)
+    assert kept.support_deficit < 0.5 * free_deficit, (kept.support_deficit, free_deficit)
+    assert np.isclose(kept.objective, float(evaluate(guarded, jnp.asarray(kept.u_c)).objective), rtol=1e-10)
+    assert np.all(np.diff(kept.merits) <= 1e-12) and kept.constraint_violation <= 1e-9
+
+
 def test_evaluate_jit_vmap_and_grad(model, problem, controls):
     """`evaluate` without jit equals jit; under vmap over stacked models equals a loop; its grad equals
     central differences (the objective is smooth here: the grid exchange keeps its sign at night)."""
@@ -100,30 +158,37 @@ def test_evaluate_jit_vmap_and_grad(model, problem, controls):
     assert_allclose(g[3, 8], fd, rtol=1e-5)
 
 
-def test_banded_qp_holds_the_current_point_at_the_merit(problem, controls):
-    """At the linearisation point the QP's variables (with t = |grid|, s = violations) are feasible and the
-    QP's objective is the merit: a sign or offset error in any row breaks this."""
+@pytest.mark.parametrize("with_guard", [False, True])
+def test_banded_qp_holds_the_current_point_at_the_merit(problem, guarded, controls, with_guard):
+    """At the linearisation point the QP's variables (with t = |grid|, s = violations, σ = support deficits)
+    are feasible and the QP's objective is the merit: a sign or offset error in any row breaks this."""
+    problem = guarded if with_guard else problem
+    cfg = problem.config
     u = np.asarray(controls)
     ro = _rollout(problem, controls)
     lin = jax.tree_util.tree_map(np.asarray, _linearize(problem, ro.x, controls))
     n = ro.x.shape[1]
     scale = state_scale(lin)
-    layout = _layout(H, n, 5.0)
+    layout = _layout(H, n, 5.0, int(with_guard))
     B = np.zeros((H, n + 9, n + 9))
     qp = layout.build(lin, np.asarray(ro.x), u, B, p_other=np.asarray(problem.p_other),
-                      p_pv=np.asarray(problem.p_pv), rho=100.0, band=(19.0, 24.0), radius=1.0, scale=scale)
+                      p_pv=np.asarray(problem.p_pv), rho=100.0, band=(19.0, 24.0), radius=1.0, scale=scale,
+                      support=(cfg.support_min, cfg.support_rho))
     ev = jax.jit(evaluate)(problem, controls)
     v = np.zeros(layout.n_vars)
     v[layout.iu] = u
     v[layout.it] = np.abs(np.asarray(ev.p_grid))
     v[layout.is_] = np.asarray(band_violation(ev.y, 19.0, 24.0))
+    v[layout.ir] = np.maximum(cfg.support_min - np.asarray(ev.r), 0.0)
     v[layout.ixn] = np.concatenate([np.asarray(ro.x)[1:], lin.f[-1:]]) / scale
     r = qp.A @ v - qp.b
     n_eq = qp.cones[0].dim
     assert np.abs(r[:n_eq]).max() < 1e-9
     assert r[n_eq:].max() < 1e-9
     assert np.isclose(qp.objective(v), float(ev.objective), rtol=1e-12)
-    assert np.isclose(layout.model_value(v, np.asarray(ro.x), u, B, 100.0, scale), float(ev.objective), rtol=1e-12)
+    assert np.isclose(layout.model_value(v, np.asarray(ro.x), u, B, 100.0, scale, cfg.support_rho),
+                      float(ev.objective), rtol=1e-12)
+    assert (float(ev.support_deficit) > 0) == with_guard
 
 
 @pytest.mark.parametrize("curvature", ["bfgs", "exact", "none"])

@@ -24,6 +24,7 @@ the closed-loop runner checkpoints and resumes it.
 from __future__ import annotations
 
 import dataclasses
+import re
 import time
 
 import jax
@@ -105,7 +106,10 @@ class MpcController:
     def fingerprint(self) -> tuple:
         """What identifies this controller in a checkpoint: ``(arrays, text)`` (`jbc.control.runner`)."""
         settings = dataclasses.replace(self.settings, backend=None)
-        text = f"{self.horizon}|{self.n_past}|{self.config}|{settings}|{self.settings.backend!r}"
+        config = repr(self.config)
+        if not self.config.guarded:  # written as before the support guard existed, so that those runs resume
+            config = re.sub(r", support_min=[^,)]*, support_rho=[^,)]*", "", config)
+        text = f"{self.horizon}|{self.n_past}|{config}|{settings}|{self.settings.backend!r}"
         return (self.predictor, self.fallback), text
 
     def init(self) -> MpcState:

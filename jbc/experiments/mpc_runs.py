@@ -23,14 +23,15 @@ from jbc.solvers.sqp import SqpSettings
 __all__ = ["mpc_controller", "problem_after_rule_based", "run_label"]
 
 
-def run_label(model_path, backoff_k: float) -> str:
-    """The file name of a run: ``mpc_<model stem>``, with ``_backoff<K>`` where the back-off is not 0."""
+def run_label(model_path, backoff_k: float, support_min: float = 0.0) -> str:
+    """The file name of a run: ``mpc_<model stem>``, with ``_backoff<K>`` and ``_support<S>`` where not 0."""
     stem = Path(model_path).stem
-    return f"mpc_{stem}" + (f"_backoff{backoff_k:g}".replace(".", "_") if backoff_k else "")
+    return (f"mpc_{stem}" + (f"_backoff{backoff_k:g}".replace(".", "_") if backoff_k else "")
+            + (f"_support{support_min:g}".replace(".", "_") if support_min else ""))
 
 
-def mpc_controller(model_path, *, backoff_k: float = 0.0, horizon: int = 96, max_iter: int = 12,
-                   curvature: str = "bfgs", rho: float = 100.0) -> tuple[str, MpcController]:
+def mpc_controller(model_path, *, backoff_k: float = 0.0, support_min: float = 0.0, horizon: int = 96,
+                   max_iter: int = 12, curvature: str = "bfgs", rho: float = 100.0) -> tuple[str, MpcController]:
     """``(run label, controller)`` of the MPC with the model in ``model_path``.
 
     Raises:
@@ -38,11 +39,12 @@ def mpc_controller(model_path, *, backoff_k: float = 0.0, horizon: int = 96, max
     """
     model, _ = load_lss_nl(model_path)
     stem = Path(model_path).stem
-    config = MpcConfig(rho=float(rho), backoff_k=float(backoff_k))
-    name = f"MPC {stem}" + (f" (back-off {backoff_k:g} K)" if backoff_k else "")
+    config = MpcConfig(rho=float(rho), backoff_k=float(backoff_k), support_min=float(support_min))
+    options = [f"back-off {backoff_k:g} K"] * bool(backoff_k) + [f"support {support_min:g}"] * bool(support_min)
+    name = f"MPC {stem}" + (f" ({', '.join(options)})" if options else "")
     controller = MpcController(model, horizon=horizon, config=config,
                                settings=SqpSettings(max_iter=max_iter, curvature=curvature), name=name)
-    return run_label(model_path, backoff_k), controller
+    return run_label(model_path, backoff_k, support_min), controller
 
 
 def problem_after_rule_based(predictor, weather, *, start: str = "02-10", horizon: int = 96, n_past: int = 96,

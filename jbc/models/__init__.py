@@ -8,7 +8,7 @@ from jbc.models.kernel_ridge import KernelRidge, fit_kernel_ridge, predict_grad,
 from jbc.models.linear import LinearStateSpace, filter_state, kalman_gain, simulate, simulate_states
 from jbc.models.lss_nl import LssNl, fit_lss_nl, load_lss_nl, save_lss_nl
 from jbc.models.n4sid import N4sidInfo, n4sid
-from jbc.models.protocol import MODEL_CHANNELS, Predictor, RecurrentPredictor
+from jbc.models.protocol import MODEL_CHANNELS, Predictor, RecurrentPredictor, SupportedPredictor
 from jbc.models.scaling import Standardizer, fit_standardizer
 
 __all__ = [
@@ -20,6 +20,7 @@ __all__ = [
     "Predictor",
     "RecurrentPredictor",
     "Standardizer",
+    "SupportedPredictor",
     "filter_state",
     "fit_kernel_ridge",
     "fit_lss_nl",

@@ -35,7 +35,7 @@ from jbc._validation import check_array, check_range, is_concrete
 from jbc.models.scaling import Standardizer, fit_standardizer, identity_standardizer
 from jbc.pytree import Struct
 
-__all__ = ["KernelRidge", "fit_kernel_ridge", "predict", "predict_grad", "rbf_kernel"]
+__all__ = ["KernelRidge", "fit_kernel_ridge", "predict", "predict_grad", "rbf_kernel", "support"]
 
 _HIGHEST = jax.lax.Precision.HIGHEST  # no TF32/bf16 passes in the distance products
 
@@ -230,6 +230,21 @@ def predict(model: KernelRidge, x: jax.Array) -> jax.Array:
     K = rbf_kernel(x_s, model.x_train, model.gamma)  # [M, N]
     z = jnp.matmul(K, model.dual_coef, precision=_HIGHEST) + model.offset
     return z.reshape(*lead, model.n_targets)
+
+
+def support(model: KernelRidge, x: jax.Array) -> jax.Array:
+    """How densely the training points surround ``x``: ``sum_i exp(-gamma ||x_s - x_i||^2)`` ``[...]``.
+
+    The kernel density (unnormalised: a training point counts 1 at itself,
+    and the value is at most N) of raw features ``x [..., d]``. Where it is
+    small the prediction decays to ``offset`` whatever the true value, so an
+    optimiser can keep its inputs where the model has seen data
+    (`jbc.solvers.mpc_problem.MpcConfig.support_min`). Pure and differentiable.
+    """
+    x = _check_query(model, x)
+    lead = x.shape[:-1]
+    x_s = model.x_scaler.transform(x.reshape(-1, model.n_features))
+    return jnp.sum(rbf_kernel(x_s, model.x_train, model.gamma), axis=-1).reshape(lead)
 
 
 def predict_grad(model: KernelRidge, x: jax.Array) -> jax.Array:

@@ -127,6 +127,13 @@ class LssNl(Struct):
         z = kr.predict(self.ridge, jnp.concatenate([u, y]))
         return lin.A @ state + lin.B @ u_s, y, z
 
+    def support(self, u: jax.Array, y: jax.Array) -> jax.Array:
+        """The ridge's training-point density around ``w = (u [12], y [8])`` (`kernel_ridge.support`), scalar.
+
+        `jbc.models.protocol.SupportedPredictor`: the MPC's guard on where the power model has data.
+        """
+        return kr.support(self.ridge, jnp.concatenate([u, y], axis=-1))
+
 
 def _check_shape(method: str, name: str, x, columns: int) -> None:
     shape = tuple(jnp.shape(x))

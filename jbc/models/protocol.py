@@ -14,7 +14,11 @@ A *recurrent* predictor (`RecurrentPredictor`) also exposes its recursion,
 ``step(state, u [12]) -> (state, y [8], z [1])``: one block's outputs and
 the next state, so that ``predict`` is ``step`` scanned over the horizon.
 The MPC's SQP (`jbc.solvers.sqp`) linearises ``step`` per block and keeps
-the states as QP variables, which keeps its QPs banded.
+the states as QP variables, which keeps its QPs banded. A *supported*
+predictor (`SupportedPredictor`) also says, by ``support(u [12], y [8])``,
+how densely its training data surround an operating point (LSS-NL: the
+kernel density of its ridge), so that the MPC can keep its plans where the
+model has seen data.
 
 Both are jittable, differentiable in ``u_future`` (the MPC's Jacobians come
 from `jax.jacfwd` through ``predict``) and vmappable over stacked instances
@@ -30,7 +34,7 @@ import jax
 
 from jbc import signals
 
-__all__ = ["MODEL_CHANNELS", "Predictor", "RecurrentPredictor"]
+__all__ = ["MODEL_CHANNELS", "Predictor", "RecurrentPredictor", "SupportedPredictor"]
 
 #: Columns of a predictor's observed past, in order: inputs u (12), outputs y (8), p_th (1).
 MODEL_CHANNELS: tuple[str, ...] = signals.MODEL_INPUTS + signals.OUTPUTS + signals.NONLINEAR
@@ -55,4 +59,18 @@ class RecurrentPredictor(Predictor, Protocol):
 
     def step(self, state: Any, u: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
         """``(next state, y [8] degC, z [1] kW)`` of one block with inputs ``u [12]`` from ``state``."""
+        ...
+
+
+@runtime_checkable
+class SupportedPredictor(Predictor, Protocol):
+    """A predictor that can say how well its training data cover an operating point.
+
+    ``support`` is large where the model has seen data and small where it
+    extrapolates; the MPC can keep its plans where it is at least
+    ``MpcConfig.support_min`` (`jbc.solvers.mpc_problem`). Pure JAX, differentiable.
+    """
+
+    def support(self, u: jax.Array, y: jax.Array) -> jax.Array:
+        """Scalar support of one block's inputs ``u [12]`` and outputs ``y [8]``."""
         ...

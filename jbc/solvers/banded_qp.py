@@ -1,16 +1,18 @@
 """The SQP's QP subproblem in banded form: the predictor's states are QP variables.
 
-Variables, block by block ``k = 0 .. H-1``: ``[u_k (9), t_k (1), s_k (8), x_{k+1} (n)]``
-(controls, the epigraph of ``|grid_k|``, comfort slacks, the next state).
+Variables, block by block ``k = 0 .. H-1``: ``[u_k (9), t_k (1), s_k (8), σ_k (n_r), x_{k+1} (n)]``
+(controls, the epigraph of ``|grid_k|``, comfort slacks, the support slack where the
+problem guards the support, ``n_r = 1``, the next state).
 Rows, for the recursion linearised at ``(x̄_k, ū_k)`` (`jbc.solvers.linearize.Linearization`):
 
 - ``x_{k+1} - fx_k x_k - fu_k u_k = f̄_k - fx_k x̄_k - fu_k ū_k`` (zero cone; ``x_0`` is data),
 - ``± (p_other + z_k - p_pv) - t_k <= 0`` with ``z_k`` linearised (the exact ``|.|``),
 - ``lb - y_k - s_k <= 0``, ``y_k - ub - s_k <= 0``, ``-s_k <= 0`` with ``y_k`` linearised,
+- ``r_min - r_k - σ_k <= 0``, ``-σ_k <= 0`` with the support ``r_k`` linearised (guarded only),
 - the tank rule ``sp_tank_i - sp_hp <= -margin`` and the box
   ``max(low, ū - Δ) <= u_k <= min(high, ū + Δ)`` (ranges and trust region),
 
-and the objective ``sum t + rho sum s + 1/2 sum_k d_k' B_k d_k`` with
+and the objective ``sum t + rho sum s + rho_r sum σ + 1/2 sum_k d_k' B_k d_k`` with
 ``d_k = (x_k, u_k) - (x̄_k, ū_k)`` and ``B_k`` the curvature of block ``k``.
 Every row couples one block with the one before, so the KKT system stays
 banded. The sparsity pattern is built once per ``(H, n)`` (`BandedLayout`);
@@ -35,24 +37,26 @@ class BandedLayout:
 
     Attributes:
       H, n: horizon and flattened state size.
+      n_r: support slacks per block (1 where the problem guards the support, else 0).
       n_vars, n_rows: QP size.
     """
 
-    def __init__(self, H: int, n: int, *, tank_margin: float | None):
-        self.H, self.n, self.tank_margin = int(H), int(n), tank_margin
-        H, n = self.H, self.n
-        nb = N_U + 1 + N_Y + n
+    def __init__(self, H: int, n: int, *, tank_margin: float | None, n_r: int = 0):
+        self.H, self.n, self.tank_margin, self.n_r = int(H), int(n), tank_margin, int(n_r)
+        H, n, n_r = self.H, self.n, self.n_r
+        nb = N_U + 1 + N_Y + n_r + n
         self.block = nb
         o = np.arange(H)[:, None] * nb
         self.iu = o + np.arange(N_U)                       # [H, 9]
         self.it = o[:, 0] + N_U                             # [H]
         self.is_ = o + N_U + 1 + np.arange(N_Y)            # [H, 8]
-        self.ixn = o + N_U + 1 + N_Y + np.arange(n)        # [H, n]: x_{k+1}
+        self.ir = o + N_U + 1 + N_Y + np.arange(n_r)       # [H, n_r]: the support slack
+        self.ixn = o + N_U + 1 + N_Y + n_r + np.arange(n)  # [H, n]: x_{k+1}
         self.n_vars = H * nb
         n_tank = 0 if tank_margin is None else len(TANK_INDICES)
         # row offsets by group
-        sizes = {"dyn": H * n, "epi": 2 * H, "comf": 2 * N_Y * H, "snn": N_Y * H, "tank": n_tank * H,
-                 "box": 2 * N_U * H}
+        sizes = {"dyn": H * n, "epi": 2 * H, "comf": 2 * N_Y * H, "supp": n_r * H, "snn": (N_Y + n_r) * H,
+                 "tank": n_tank * H, "box": 2 * N_U * H}
         self.rows = {}
         r = 0
         for name, size in sizes.items():
@@ -88,7 +92,11 @@ class BandedLayout:
         add(comf[1:, :, :, None], self.ixn[:-1, None, None, :])      # ∓ yx_k x_k
         add(comf[:, :, :, None], self.iu[:, None, None, :])          # ∓ yu_k u_k
         add(comf, self.is_[:, None, :])                              # - s_k
-        add(self._row("snn", (H, N_Y)), self.is_)                    # - s_k
+        supp = self._row("supp", (H, self.n_r))
+        add(supp[1:, :, None], self.ixn[:-1, None, :])               # - rx_k x_k
+        add(supp[:, :, None], self.iu[:, None, :])                   # - ru_k u_k
+        add(supp, self.ir)                                           # - σ_k
+        add(self._row("snn", (H, N_Y + self.n_r)), np.concatenate([self.is_, self.ir], axis=1))  # - s_k, - σ_k
         if self.tank_margin is not None:
             tank = self._row("tank", (H, len(TANK_INDICES)))
             add(tank, self.iu[:, TANK_INDICES])                      # + sp_tank
@@ -111,12 +119,14 @@ class BandedLayout:
         self._P_csc, self._P_perm = _pattern(np.concatenate(pr), np.concatenate(pc), (self.n_vars, self.n_vars))
 
     # --- values ------------------------------------------------------------------------------------
-    def build(self, lin, x_bar, u_bar, curvature, *, p_other, p_pv, rho, band, radius, scale) -> QP:
+    def build(self, lin, x_bar, u_bar, curvature, *, p_other, p_pv, rho, band, radius, scale,
+              support=(0.0, 0.0)) -> QP:
         """The QP at ``(x̄ [H, n], ū [H, 9])`` for `Linearization` ``lin`` (NumPy arrays).
 
         Args:
           curvature: ``B [H, n + 9, n + 9]`` (symmetric PSD) in ``(x_k, u_k)``.
           p_other, p_pv: ``[H]`` kW. rho: penalty. band: ``(low, high)`` degC.
+          support: ``(r_min, rho_r)``, the support's least value and penalty (read where ``n_r = 1``).
           radius: trust-region radius ``Δ`` (K, in the controls' max norm).
           scale: ``D [n] > 0``: the QP's state variables are ``x / D`` (`state_scale`), so that
             a realisation with badly scaled states (N4SID's) still gives a well-conditioned QP.
@@ -129,7 +139,8 @@ class BandedLayout:
         vals = [ones(H * n), -fx[1:].ravel(), -fu.ravel()]
         vals += [np.stack([zx[1:], -zx[1:]], axis=1).ravel(), np.stack([zu, -zu], axis=1).ravel(), -ones(2 * H)]
         vals += [np.stack([-yx[1:], yx[1:]], axis=1).ravel(), np.stack([-yu, yu], axis=1).ravel(),
-                 -ones(2 * N_Y * H), -ones(N_Y * H)]
+                 -ones(2 * N_Y * H)]
+        vals += [-lin.rx[1:].ravel(), -lin.ru.ravel(), -ones(self.n_r * H), -ones((N_Y + self.n_r) * H)]
         if self.tank_margin is not None:
             vals += [ones(H * len(TANK_INDICES)), -ones(H * len(TANK_INDICES))]
         vals += [np.tile(np.repeat([1.0, -1.0], N_U), H)]
@@ -143,9 +154,12 @@ class BandedLayout:
         d = lin.y - np.einsum("kij,kj->ki", yx, x_prev) - np.einsum("kij,kj->ki", yu, u_bar)
         low, high = band
         b_comf = np.stack([d - low, high - d], axis=1)
+        r_min, rho_r = support
+        e = lin.r - np.einsum("kij,kj->ki", lin.rx, x_prev) - np.einsum("kij,kj->ki", lin.ru, u_bar)
         lo = np.maximum(LOWER, u_bar - radius)
         hi = np.minimum(UPPER, u_bar + radius)
-        b = [b_dyn.ravel(), np.stack([-c, c], axis=1).ravel(), b_comf.ravel(), np.zeros(N_Y * H)]
+        b = [b_dyn.ravel(), np.stack([-c, c], axis=1).ravel(), b_comf.ravel(), (e - r_min).ravel(),
+             np.zeros((N_Y + self.n_r) * H)]
         if self.tank_margin is not None:
             b.append(np.full(H * len(TANK_INDICES), -self.tank_margin))
         b.append(np.stack([hi, -lo], axis=1).ravel())
@@ -155,6 +169,7 @@ class BandedLayout:
         q = np.zeros(self.n_vars)
         q[self.it] = 1.0
         q[self.is_] = rho
+        q[self.ir] = rho_r
         v_bar = np.zeros(self.n_vars)
         v_bar[self.iu] = u_bar
         v_bar[self.ixn[:-1]] = x_bar[1:]
@@ -165,32 +180,33 @@ class BandedLayout:
         """The controls ``[H, 9]`` of a QP solution vector."""
         return x[self.iu]
 
-    def model_value(self, x: np.ndarray, x_bar, u_bar, curvature, rho, scale) -> float:
-        """``sum t + rho sum s + 1/2 sum_k d_k' B_k d_k`` at solution ``x`` (the merit's model)."""
+    def model_value(self, x: np.ndarray, x_bar, u_bar, curvature, rho, scale, rho_r: float = 0.0) -> float:
+        """``sum t + rho sum s + rho_r sum σ + 1/2 sum_k d_k' B_k d_k`` at solution ``x`` (the merit's model)."""
         _, x_bar, curvature = _scaled(None, x_bar, curvature, scale)
         d = np.concatenate([np.concatenate([np.zeros((1, self.n)), x[self.ixn[:-1]] - x_bar[1:]]),
                             x[self.iu] - u_bar], axis=1)
         dd = d.copy()
         dd[0, :self.n] = 0.0
         quad = 0.5 * float(np.einsum("ki,kij,kj->", dd, curvature, dd))
-        return float(np.sum(x[self.it]) + rho * np.sum(x[self.is_]) + quad)
+        return float(np.sum(x[self.it]) + rho * np.sum(x[self.is_]) + rho_r * np.sum(x[self.ir]) + quad)
 
     def states(self, x: np.ndarray, scale) -> np.ndarray:
         """The states ``x_1 .. x_{H-1}`` ``[H - 1, n]`` of a QP solution, unscaled."""
         return x[self.ixn[:-1]] * scale
 
-    def weights(self, z: np.ndarray, scale) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Lagrangian weights ``(w_f [H, n], w_y [H, 8], w_z [H, 1])`` from the QP's duals ``z [n_rows]``.
+    def weights(self, z: np.ndarray, scale) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Lagrangian weights ``(w_f [H, n], w_y [H, 8], w_z [H, 1], w_r [H, n_r])`` from the QP's duals ``z``.
 
         The rows are the linearised constraints in the orientation ``c(v) <= 0`` (or ``= 0``);
-        the Lagrangian's Hessian in block ``k`` is that of ``w_f . f + w_y . y + w_z . z``
+        the Lagrangian's Hessian in block ``k`` is that of ``w_f . f + w_y . y + w_z . z + w_r . r``
         (the dynamics rows are scaled by ``1 / D``, so their multipliers by ``D``).
         """
         H, n = self.H, self.n
         mu = z[slice(*self.rows["dyn"])].reshape(H, n) / scale
         epi = z[slice(*self.rows["epi"])].reshape(H, 2)
         comf = z[slice(*self.rows["comf"])].reshape(H, 2, N_Y)
-        return -mu, comf[:, 1] - comf[:, 0], (epi[:, 0] - epi[:, 1])[:, None]
+        supp = z[slice(*self.rows["supp"])].reshape(H, self.n_r)
+        return -mu, comf[:, 1] - comf[:, 0], (epi[:, 0] - epi[:, 1])[:, None], -supp
 
 
 def state_scale(lin) -> np.ndarray:
@@ -208,7 +224,7 @@ def _scaled(lin, x_bar, curvature, scale):
     D = np.asarray(scale)
     if lin is not None:
         lin = lin.replace(f=lin.f / D, fx=lin.fx / D[:, None] * D[None, :], fu=lin.fu / D[:, None],
-                          yx=lin.yx * D, zx=lin.zx * D)
+                          yx=lin.yx * D, zx=lin.zx * D, rx=lin.rx * D)
     Dv = np.concatenate([D, np.ones(N_U)])
     return lin, x_bar / D, np.asarray(curvature) * Dv[:, None] * Dv[None, :]
 

@@ -1,7 +1,8 @@
 """Derivatives of a recurrent predictor over the horizon, for the SQP.
 
 The predictor's recursion (`jbc.models.protocol.RecurrentPredictor.step`)
-``x_{k+1} = f(x_k, u_k)``, ``(y_k, z_k) = g(x_k, u_k)`` is linearised per
+``x_{k+1} = f(x_k, u_k)``, ``(y_k, z_k) = g(x_k, u_k)`` (and the support ``r_k`` where the problem
+guards it, `jbc.solvers.mpc_problem.MpcConfig.support_min`) is linearised per
 block with `jax.jacfwd` under `jax.vmap` over the blocks, in the controls
 only (the forecast disturbances are data). The states are flattened
 (`jax.flatten_util.ravel_pytree`), so any state pytree works. Chaining the
@@ -30,11 +31,13 @@ class Rollout(Struct):
     Attributes:
       x: flattened states ``[H, n]`` at the start of each block (``x[0]`` is the problem's state).
       y: ``[H, 8]`` degC. z: ``[H, 1]`` kW.
+      r: the predictor's support ``[H, 1]`` where the problem guards it, else ``[H, 0]``.
     """
 
     x: jax.Array
     y: jax.Array
     z: jax.Array
+    r: jax.Array
 
 
 class Linearization(Struct):
@@ -44,6 +47,7 @@ class Linearization(Struct):
       f: next states ``[H, n]``; fx ``[H, n, n]``, fu ``[H, n, 9]``.
       y: outputs ``[H, 8]``; yx ``[H, 8, n]``, yu ``[H, 8, 9]``.
       z: ``[H, 1]``; zx ``[H, 1, n]``, zu ``[H, 1, 9]``.
+      r: the support ``[H, n_r]`` (``n_r`` 1 where guarded, else 0); rx ``[H, n_r, n]``, ru ``[H, n_r, 9]``.
     """
 
     f: jax.Array
@@ -55,16 +59,25 @@ class Linearization(Struct):
     z: jax.Array
     zx: jax.Array
     zu: jax.Array
+    r: jax.Array
+    rx: jax.Array
+    ru: jax.Array
 
 
 def flat_step(problem: MpcProblem):
-    """``(x0 [n], step(x [n], u_c [9], u_nc [3]) -> (x' [n], y [8], z [1]))`` on flattened states."""
+    """``(x0 [n], step(x [n], u_c [9], u_nc [3]) -> (x' [n], y [8], z [1], r [n_r]))`` on flattened states.
+
+    ``r`` is the predictor's support of the block (``[1]``) where the problem guards it, else empty.
+    """
     x0, unravel = ravel_pytree(problem.state)
     predictor = problem.predictor
+    guarded = problem.config.guarded
 
     def step(x, u_c, u_nc):
-        state, y, z = predictor.step(unravel(x), jnp.concatenate([u_c, u_nc.astype(u_c.dtype)]))
-        return ravel_pytree(state)[0], y, z
+        u = jnp.concatenate([u_c, u_nc.astype(u_c.dtype)])
+        state, y, z = predictor.step(unravel(x), u)
+        r = predictor.support(u, y)[None] if guarded else jnp.zeros(0, y.dtype)
+        return ravel_pytree(state)[0], y, z, r
 
     return x0, step
 
@@ -74,11 +87,11 @@ def rollout(problem: MpcProblem, u_c: jax.Array) -> Rollout:
     x0, step = flat_step(problem)
 
     def body(x, inputs):
-        x_next, y, z = step(x, *inputs)
-        return x_next, (x, y, z)
+        x_next, y, z, r = step(x, *inputs)
+        return x_next, (x, y, z, r)
 
-    _, (x, y, z) = jax.lax.scan(body, x0.astype(u_c.dtype), (u_c, jnp.asarray(problem.disturbances)))
-    return Rollout(x, y, z)
+    _, (x, y, z, r) = jax.lax.scan(body, x0.astype(u_c.dtype), (u_c, jnp.asarray(problem.disturbances)))
+    return Rollout(x, y, z, r)
 
 
 def linearize(problem: MpcProblem, x: jax.Array, u_c: jax.Array) -> Linearization:
@@ -86,32 +99,35 @@ def linearize(problem: MpcProblem, x: jax.Array, u_c: jax.Array) -> Linearizatio
     _, step = flat_step(problem)
     values = jax.vmap(step)(x, u_c, jnp.asarray(problem.disturbances))
     jac = jax.vmap(jax.jacfwd(step, argnums=(0, 1)))(x, u_c, jnp.asarray(problem.disturbances))
-    (fx, fu), (yx, yu), (zx, zu) = jac
-    return Linearization(values[0], fx, fu, values[1], yx, yu, values[2], zx, zu)
+    (fx, fu), (yx, yu), (zx, zu), (rx, ru) = jac
+    return Linearization(values[0], fx, fu, values[1], yx, yu, values[2], zx, zu, values[3], rx, ru)
 
 
 def _weighted_step(problem: MpcProblem, n: int):
-    """``L(v = (x, u_c), u_nc, w_f, w_y, w_z) = w_f . f + w_y . y + w_z . z`` of one block."""
+    """``L(v = (x, u_c), u_nc, w_f, w_y, w_z, w_r) = w_f . f + w_y . y + w_z . z + w_r . r`` of one block."""
     _, step = flat_step(problem)
 
-    def weighted(v, u_nc, wf, wy, wz):
-        f, y, z = step(v[:n], v[n:], u_nc)
-        return wf @ f + wy @ y + wz @ z
+    def weighted(v, u_nc, wf, wy, wz, wr):
+        f, y, z, r = step(v[:n], v[n:], u_nc)
+        return wf @ f + wy @ y + wz @ z + wr @ r
 
     return weighted
 
 
 def step_hessians(problem: MpcProblem, x: jax.Array, u_c: jax.Array, w_f: jax.Array, w_y: jax.Array,
-                  w_z: jax.Array) -> jax.Array:
-    """Per-block Hessians ``[H, n + 9, n + 9]`` in ``(x_k, u_k)`` of ``w_f . f + w_y . y + w_z . z``.
+                  w_z: jax.Array, w_r: jax.Array | None = None) -> jax.Array:
+    """Per-block Hessians ``[H, n + 9, n + 9]`` in ``(x_k, u_k)`` of ``w_f . f + w_y . y + w_z . z + w_r . r``.
 
-    Weights ``w_f [H, n]``, ``w_y [H, 8]``, ``w_z [H, 1]``. With the QP's
-    multipliers as weights this is the Hessian of the Lagrangian, block by
-    block (the problem is separable per block once the states are variables).
+    Weights ``w_f [H, n]``, ``w_y [H, 8]``, ``w_z [H, 1]``, ``w_r [H, n_r]``
+    (the support's, `Linearization`; default 0). With the QP's multipliers as
+    weights this is the Hessian of the Lagrangian, block by block (the
+    problem is separable per block once the states are variables).
     """
     weighted = _weighted_step(problem, x.shape[-1])
     v = jnp.concatenate([x, u_c], axis=-1)
-    return jax.vmap(jax.hessian(weighted))(v, jnp.asarray(problem.disturbances), w_f, w_y, w_z)
+    if w_r is None:
+        w_r = jnp.zeros((x.shape[0], 1 if problem.config.guarded else 0), x.dtype)
+    return jax.vmap(jax.hessian(weighted))(v, jnp.asarray(problem.disturbances), w_f, w_y, w_z, w_r)
 
 
 def chain(lin: Linearization) -> tuple[jax.Array, jax.Array]:

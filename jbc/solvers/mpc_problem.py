@@ -14,6 +14,14 @@ violations reported beside (`comfort_violation`) are against the band
 itself. Powers in kW, temperatures in degC; sums over blocks of kW (a mean
 power times ``H``).
 
+Optionally (``MpcConfig.support_min > 0``, off by default as in the paper)
+a second L1 penalty keeps the plan where the model has seen data:
+``support_rho * sum_k max(0, support_min - r_k)`` with ``r_k`` the
+predictor's support of block ``k`` (`jbc.models.protocol.SupportedPredictor`;
+LSS-NL: the kernel density of its ridge, which far from the training points
+predicts its offset whatever the true power, a region an optimiser would
+otherwise seek out).
+
 Everything here is pure JAX over the `MpcProblem` pytree: `evaluate` is the
 objective the SQP's merit is, jittable and differentiable in ``u_c``.
 """
@@ -42,16 +50,27 @@ class MpcConfig(Struct):
       comfort_c: the comfort band ``(low, high)`` degC.
       backoff_k: how far inside the band the optimiser aims (K, >= 0, less than half the band).
       admissible: the hard constraints on the controls (ranges and, by default, the tank rule).
+      support_min: the least support of every block's ``(u, y)`` the plan aims for, soft (>= 0;
+        0: no guard, the paper's problem). For LSS-NL a kernel density: a training point counts
+        1 at itself; module docstring.
+      support_rho: weight of the support penalty (per unit of support per block, against kW), > 0.
     """
 
     rho: float = static_field(default=100.0)
     comfort_c: tuple[float, float] = static_field(default=COMFORT_BAND_C)
     backoff_k: float = static_field(default=0.0)
     admissible: AdmissibleSet = static_field(default=AdmissibleSet())
+    support_min: float = static_field(default=0.0)
+    support_rho: float = static_field(default=1.0)
 
     def __check_init__(self) -> None:
-        if not (isinstance(self.rho, (int, float)) and np.isfinite(self.rho) and self.rho > 0):
-            raise ValueError(f"MpcConfig.rho: expected a finite float > 0, got {self.rho!r}")
+        for name, lowest in (("rho", None), ("support_rho", None), ("support_min", 0.0)):
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) \
+                and (v > 0 if lowest is None else v >= lowest)
+            if not ok:
+                raise ValueError(f"MpcConfig.{name}: expected a finite float {'> 0' if lowest is None else '>= 0'}, "
+                                 f"got {v!r}")
         c = self.comfort_c
         if not (isinstance(c, tuple) and len(c) == 2
                 and all(isinstance(v, (int, float)) and np.isfinite(v) for v in c) and c[0] < c[1]):
@@ -64,6 +83,11 @@ class MpcConfig(Struct):
         if not isinstance(self.admissible, AdmissibleSet):
             raise ValueError(f"MpcConfig.admissible: expected a jbc.constraints.AdmissibleSet, got "
                              f"{type(self.admissible).__name__}")
+
+    @property
+    def guarded(self) -> bool:
+        """Whether the support penalty is on (``support_min > 0``)."""
+        return self.support_min > 0
 
     @property
     def band(self) -> tuple[float, float]:
@@ -108,27 +132,35 @@ class MpcProblem(Struct):
             check_array("MpcProblem", name, getattr(self, name))
         if not isinstance(self.config, MpcConfig):
             raise ValueError(f"MpcProblem.config: expected an MpcConfig, got {type(self.config).__name__}")
+        if self.config.guarded and not callable(getattr(self.predictor, "support", None)):
+            raise ValueError(f"MpcProblem.config: support_min {self.config.support_min} needs a predictor with a "
+                             f"support(u, y) method (jbc.models.protocol.SupportedPredictor); "
+                             f"{type(self.predictor).__name__} has none")
 
 
 class MpcEvaluation(Struct):
     """The objective of a control sequence and its parts.
 
     Attributes:
-      objective: ``grid + rho * violation`` (the SQP's merit).
+      objective: ``grid + rho * violation + support_rho * support_deficit`` (the SQP's merit).
       grid: ``sum_k |p_other + z - p_pv|`` (kW summed over blocks).
       violation: comfort violation in the optimiser's (backed-off) band, K summed over blocks and zones.
       comfort_violation: the same against the comfort band itself.
+      support_deficit: ``sum_k max(0, support_min - r_k)`` (0 unguarded).
       y: zone temperatures ``[H, 8]`` degC. z: ``p_th`` ``[H, 1]`` kW.
       p_grid: ``p_other + z - p_pv`` ``[H]`` kW.
+      r: the support ``[H, 1]`` where guarded, else ``[H, 0]``.
     """
 
     objective: jax.Array
     grid: jax.Array
     violation: jax.Array
     comfort_violation: jax.Array
+    support_deficit: jax.Array
     y: jax.Array
     z: jax.Array
     p_grid: jax.Array
+    r: jax.Array
 
 
 def model_inputs(problem: MpcProblem, u_c: jax.Array) -> jax.Array:
@@ -136,17 +168,26 @@ def model_inputs(problem: MpcProblem, u_c: jax.Array) -> jax.Array:
     return jnp.concatenate([u_c, jnp.asarray(problem.disturbances, u_c.dtype)], axis=-1)
 
 
-def evaluate_outputs(problem: MpcProblem, y: jax.Array, z: jax.Array) -> MpcEvaluation:
-    """`MpcEvaluation` of predicted ``y [H, 8]``, ``z [H, 1]``."""
+def evaluate_outputs(problem: MpcProblem, y: jax.Array, z: jax.Array, r: jax.Array | None = None) -> MpcEvaluation:
+    """`MpcEvaluation` of predicted ``y [H, 8]``, ``z [H, 1]`` and support ``r [H, n_r]`` (needed where guarded)."""
     cfg = problem.config
+    if r is None:
+        if cfg.guarded:
+            raise ValueError("evaluate_outputs: r: the problem guards the support (MpcConfig.support_min > 0); "
+                             "pass the support [H, 1] of the plan")
+        r = jnp.zeros((y.shape[0], 0), y.dtype)
     p_grid = problem.p_other + z[:, 0] - problem.p_pv
     grid = jnp.sum(jnp.abs(p_grid))
     violation = jnp.sum(band_violation(y, *cfg.band))
     comfort = jnp.sum(band_violation(y, *cfg.comfort_c))
-    return MpcEvaluation(grid + cfg.rho * violation, grid, violation, comfort, y, z, p_grid)
+    deficit = jnp.sum(jnp.maximum(cfg.support_min - r, 0.0))
+    return MpcEvaluation(grid + cfg.rho * violation + cfg.support_rho * deficit, grid, violation, comfort, deficit,
+                         y, z, p_grid, r)
 
 
 def evaluate(problem: MpcProblem, u_c: jax.Array) -> MpcEvaluation:
     """The objective of controls ``u_c [H, 9]`` under the predictor (pure JAX; `jax.grad` applies)."""
-    y, z = problem.predictor.predict(problem.state, model_inputs(problem, u_c))
-    return evaluate_outputs(problem, y, z)
+    u = model_inputs(problem, u_c)
+    y, z = problem.predictor.predict(problem.state, u)
+    r = jax.vmap(problem.predictor.support)(u, y)[:, None] if problem.config.guarded else None
+    return evaluate_outputs(problem, y, z, r)

@@ -113,9 +113,11 @@ class SqpSolution:
         backend's failure on the first QP (then ``u_c`` is the initial guess).
       message: what ended the iterations.
       iterations: QPs solved.
-      objective: the merit ``grid + rho * violation`` at ``u_c`` (kW and K summed over blocks).
+      objective: the merit ``grid + rho * violation + support_rho * support_deficit`` at ``u_c``
+        (kW and K summed over blocks).
       grid: ``sum |p_grid|``. violation: comfort violation in the band the optimiser saw (backed off).
       comfort_violation: against the comfort band itself (K summed over blocks and zones).
+      support_deficit: ``sum_k max(0, support_min - r_k)`` (0 without the support guard).
       constraint_violation: the largest violation of the setpoint ranges and the tank rule (K; 0).
       y, z, p_grid: predictions ``[H, 8]`` degC, ``[H, 1]`` kW, ``[H]`` kW under ``u_c``.
       time_s: wall time by part: ``model``, ``derivatives``, ``qp_build``, ``qp_solve``, ``total``.
@@ -138,6 +140,7 @@ class SqpSolution:
     z: np.ndarray
     p_grid: np.ndarray
     time_s: dict
+    support_deficit: float = 0.0
     merits: tuple = ()
     radii: tuple = ()
     ratios: tuple = ()
@@ -160,27 +163,28 @@ def default_controls(horizon: int) -> np.ndarray:
 @jax.jit
 def _evaluate(problem, u_c):
     ro = rollout(problem, u_c)
-    return ro, evaluate_outputs(problem, ro.y, ro.z)
+    return ro, evaluate_outputs(problem, ro.y, ro.z, ro.r)
 
 
 _linearize = jax.jit(linearize)
 
 
 @jax.jit
-def _curvature(problem, x, u_c, w_f, w_y, w_z):
+def _curvature(problem, x, u_c, w_f, w_y, w_z, w_r):
     """Per-block Lagrangian Hessians projected onto the PSD cone ``[H, n + 9, n + 9]``."""
-    hess = step_hessians(problem, x, u_c, w_f, w_y, w_z)
+    hess = step_hessians(problem, x, u_c, w_f, w_y, w_z, w_r)
     hess = 0.5 * (hess + jnp.swapaxes(hess, -1, -2))
     lam, vec = jnp.linalg.eigh(hess)
     return jnp.einsum("kij,kj,klj->kil", vec, jnp.maximum(lam, 0.0), vec)
 
 
-def _lagrangian_gradients(lin, w_f, w_y, w_z):
-    """Per-block gradients ``[H, n + 9]`` in ``(x_k, u_k)`` of ``w_f . f + w_y . y + w_z . z``, from the Jacobians."""
+def _lagrangian_gradients(lin, w_f, w_y, w_z, w_r):
+    """Per-block gradients ``[H, n + 9]`` in ``(x_k, u_k)`` of ``w_f . f + w_y . y + w_z . z + w_r . r``,
+    from the Jacobians."""
     gx = (np.einsum("ki,kij->kj", w_f, lin.fx) + np.einsum("ki,kij->kj", w_y, lin.yx)
-          + np.einsum("ki,kij->kj", w_z, lin.zx))
+          + np.einsum("ki,kij->kj", w_z, lin.zx) + np.einsum("ki,kij->kj", w_r, lin.rx))
     gu = (np.einsum("ki,kij->kj", w_f, lin.fu) + np.einsum("ki,kij->kj", w_y, lin.yu)
-          + np.einsum("ki,kij->kj", w_z, lin.zu))
+          + np.einsum("ki,kij->kj", w_z, lin.zu) + np.einsum("ki,kij->kj", w_r, lin.ru))
     return np.concatenate([gx, gu], axis=-1)
 
 
@@ -203,18 +207,19 @@ def _bfgs_update(B, s, y):
 
 
 @functools.lru_cache(maxsize=16)
-def _layout(horizon: int, n: int, margin) -> BandedLayout:
-    return BandedLayout(horizon, n, tank_margin=margin)
+def _layout(horizon: int, n: int, margin, n_r: int = 0) -> BandedLayout:
+    return BandedLayout(horizon, n, tank_margin=margin, n_r=n_r)
 
 
 def _initial_weights(problem: MpcProblem, ev, n: int):
-    """Multiplier estimates before any QP: ``d|e|/de = sign(e)`` and the penalty's side for comfort."""
-    low, high = problem.config.band
-    rho = problem.config.rho
+    """Multiplier estimates before any QP: ``d|e|/de = sign(e)`` and the penalties' sides for comfort and support."""
+    cfg = problem.config
+    low, high = cfg.band
     y = np.asarray(ev.y)
-    w_y = rho * ((y > high).astype(float) - (y < low).astype(float))
+    w_y = cfg.rho * ((y > high).astype(float) - (y < low).astype(float))
     w_z = np.sign(np.asarray(ev.p_grid))[:, None]
-    return np.zeros((y.shape[0], n)), w_y, w_z
+    w_r = -cfg.support_rho * (np.asarray(ev.r) < cfg.support_min).astype(float)
+    return np.zeros((y.shape[0], n)), w_y, w_z, w_r
 
 
 def _check_problem(problem: MpcProblem) -> None:
@@ -256,7 +261,7 @@ def solve(problem: MpcProblem, u0=None, *, settings: SqpSettings = SqpSettings()
     ro, ev = timed("model", _evaluate, problem, jnp.asarray(u))
     merit = float(ev.objective)
     n = int(ro.x.shape[-1])
-    layout = _layout(H, n, cfg.admissible.tank_hp_margin_k)
+    layout = _layout(H, n, cfg.admissible.tank_hp_margin_k, int(ro.r.shape[-1]))
     backend = settings.backend if settings.backend is not None else default_backend()
     lin = timed("derivatives", _linearize, problem, ro.x, jnp.asarray(u))
     weights = _initial_weights(problem, ev, n)
@@ -275,7 +280,8 @@ def solve(problem: MpcProblem, u0=None, *, settings: SqpSettings = SqpSettings()
     for _ in range(settings.max_iter):
         t = time.perf_counter()
         qp = layout.build(lin_np, x_bar, u, B_np, p_other=np.asarray(problem.p_other), p_pv=np.asarray(problem.p_pv),
-                          rho=cfg.rho, band=cfg.band, radius=radius, scale=scale)
+                          rho=cfg.rho, band=cfg.band, radius=radius, scale=scale,
+                          support=(cfg.support_min, cfg.support_rho))
         times["qp_build"] += time.perf_counter() - t
         t = time.perf_counter()
         sol = backend.solve(qp)
@@ -289,7 +295,7 @@ def solve(problem: MpcProblem, u0=None, *, settings: SqpSettings = SqpSettings()
                 status = Status.NUMERICAL_ERROR
             merits.append(merit)
             break
-        predicted = merit - layout.model_value(sol.x, x_bar, u, B_np, cfg.rho, scale)
+        predicted = merit - layout.model_value(sol.x, x_bar, u, B_np, cfg.rho, scale, cfg.support_rho)
         if predicted <= settings.tol_abs + settings.tol_rel * abs(merit):
             status, message = Status.OK, f"converged: predicted merit reduction {predicted:.3g} after {iterations} QPs"
             merits.append(merit)
@@ -333,6 +339,7 @@ def _solution(problem, u, ev, status, message, iterations, times, merits, radii,
     return SqpSolution(u_c=u, status=status, message=message, iterations=iterations,
                        objective=float(ev.objective), grid=float(ev.grid), violation=float(ev.violation),
                        comfort_violation=float(ev.comfort_violation), constraint_violation=hard,
+                       support_deficit=float(ev.support_deficit),
                        y=np.asarray(ev.y), z=np.asarray(ev.z), p_grid=np.asarray(ev.p_grid), time_s=dict(times),
                        merits=tuple(merits), radii=tuple(radii), ratios=tuple(ratios), qp_iterations=tuple(qp_iters))
 

@@ -309,7 +309,6 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
         if ckpt is not None:
             # a controller outside the scan may say what identifies it (`fingerprint() -> (pytree, text)`)
             tree, text = controller.fingerprint() if hasattr(controller, "fingerprint") else ((), "")
-            # a plant that keeps its state outside Python has no inputs to hash: its forecasts and metadata stand in
             trees = (episode.inputs, controller if use_scan else tree, episode.state)
             # a plant that keeps its state outside Python is no pytree: its forecasts and metadata stand in for it
             trees, about = ((plant,) + trees, "") if plant.resumable else \

@@ -1,6 +1,7 @@
 """One MPC solve (H = 96): jbc's SQP against CasADi + IPOPT and scipy's SLSQP, and the closed-loop step time.
 
     python benchmarks/bench_mpc.py [--model PATH] [--repeats 3] [--skip-ipopt] [--skip-slsqp] [--skip-closed-loop]
+                                   [--support-min S]
 
 The instance: `jbc.experiments.mpc_runs.problem_after_rule_based` at
 ``"02-10"`` (synthetic Barcelona weather, seed 1; the predictor's state
@@ -36,7 +37,9 @@ violation of the hard constraints (ranges and tank rule) by those controls.
 - The closed loop: `jbc.control.mpc.MpcController` (BFGS, 12 QPs, warm
   started) on the JAX plant from ``"02-11"``, 96 recorded blocks after 192
   warm-up blocks (the first 96 rule-based while the controller fills its
-  past): the per-step ``solve_time_s``.
+  past): the per-step ``solve_time_s``. With ``--support-min S`` the same
+  closed loop runs again with the support guard (``MpcConfig(support_min=S)``)
+  and the two medians are compared as a ratio measured in one run.
 """
 
 from __future__ import annotations
@@ -270,14 +273,16 @@ def run_slsqp(problem, maxiter=12):
 
 # ---------------------------------------------------------------------------------------------- closed loop
 
-def run_closed_loop_steps(model, weather):
+def run_closed_loop_steps(model, weather, support_min: float = 0.0):
     from jbc.control import run_closed_loop
     from jbc.control.mpc import MpcController
     from jbc.sims.plant import JaxPlant
+    from jbc.solvers import MpcConfig
     from jbc.status import Status
 
     t = time.perf_counter()
-    res = run_closed_loop(MpcController(model), JaxPlant(), weather, start="02-11", n_blocks=96, warmup_blocks=192)
+    controller = MpcController(model, config=MpcConfig(support_min=support_min))
+    res = run_closed_loop(controller, JaxPlant(), weather, start="02-11", n_blocks=96, warmup_blocks=192)
     wall = time.perf_counter() - t
     tr = res.trajectory
     st = np.asarray(tr["solve_time_s"])
@@ -299,6 +304,8 @@ def main(argv=None):
     ap.add_argument("--skip-ipopt", action="store_true")
     ap.add_argument("--skip-slsqp", action="store_true")
     ap.add_argument("--skip-closed-loop", action="store_true")
+    ap.add_argument("--support-min", type=float, default=0.0,
+                    help="also time the closed loop with this support guard (MpcConfig.support_min)")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
 
@@ -329,6 +336,7 @@ def main(argv=None):
     if not args.skip_slsqp:
         rows["scipy SLSQP, 12 iterations"] = run_slsqp(problem)
     loop = None if args.skip_closed_loop else run_closed_loop_steps(model, weather)
+    guarded = run_closed_loop_steps(model, weather, args.support_min) if loop and args.support_min > 0 else None
 
     import casadi
     import scipy
@@ -385,6 +393,10 @@ def main(argv=None):
               f"warm-up): solve_time_s median {loop['median']:.3f} s, 95th percentile {loop['p95']:.3f} s, max "
               f"{loop['max']:.3f} s; median SQP iterations {loop['iterations']:.0f}; status {loop['status']}, solver "
               f"status {loop['solver_status']}; wall {loop['wall']:.0f} s for all 288 blocks")
+    if guarded:
+        print(f"the same with support_min {args.support_min:g}: solve_time_s median {guarded['median']:.3f} s "
+              f"({guarded['median'] / loop['median']:.2f}x unguarded), 95th percentile {guarded['p95']:.3f} s; "
+              f"median SQP iterations {guarded['iterations']:.0f}; solver status {guarded['solver_status']}")
 
 
 if __name__ == "__main__":

@@ -57,6 +57,9 @@ def assert_one_error(argv, capsys, command, message):
     (["identify", "--gamma", "0"], "--gamma: expected a finite gamma > 0, got 0"),
     (["identify", "--alpha", "inf"], "--alpha: expected a finite alpha > 0, got inf"),
     (["evaluate", "m.h5", "--test-seed", "x"], "--test-seed: expected an integer seed"),
+    (["train", "--instances", "0"], "--instances: expected a whole number of instances >= 1, got 0"),
+    (["train", "--config", "huge"], "--config: invalid choice: 'huge'"),
+    (["train", "--n-past", "1.5"], "--n-past: expected a whole number of encoder blocks >= 1, got 1.5"),
     (["compare-plants", "--idf", "m.idf", "--weather", "w.epw", "--days", "1.5"],
      "--days: expected a whole number of days >= 1, got 1.5"),
 ])
@@ -274,7 +277,7 @@ def test_evaluate_prints_a_row_per_model_and_names_a_nan_model(tmp_path, capsys,
 
     test = types.SimpleNamespace(n_steps=96, datetimes=lambda: [np.datetime64("2017-01-01T00:15")])
     monkeypatch.setattr("jbc.experiments.datasets.load_dataset", lambda path: (test, {}))
-    monkeypatch.setattr(identification, "load_lss_nl", lambda path: (str(path), {}))
+    monkeypatch.setattr(identification, "load_model", lambda path: (str(path), {}))
     monkeypatch.setattr(identification, "evaluate_models", evaluate_models)
     status, out, err = run(["evaluate", tmp_path / "m.h5", tmp_path / "other/m.h5", "--test-data",
                             tmp_path / "test.h5"], capsys)

@@ -27,9 +27,11 @@ PUBLIC = {
         "energyplus_available", "load_mapping", "prepare_model", "upgrade_file", "upgrade_idf",
     ],
     "jbc.models": [
-        "KernelRidge", "LinearStateSpace", "LssNl", "MODEL_CHANNELS", "N4sidInfo", "Predictor", "RecurrentPredictor",
-        "Standardizer", "SupportedPredictor", "filter_state", "fit_kernel_ridge", "fit_lss_nl", "fit_standardizer", "kalman_gain",
-        "load_lss_nl", "n4sid", "predict_grad", "rbf_kernel", "save_lss_nl", "simulate", "simulate_states",
+        "CONFIGS", "EncDec", "EncDecConfig", "KernelRidge", "LinearStateSpace", "LssNl", "MODEL_CHANNELS", "N4sidInfo",
+        "Predictor", "RecurrentPredictor", "Standardizer", "SupportedPredictor", "TrainSettings", "filter_state",
+        "fit_kernel_ridge", "fit_lss_nl", "fit_standardizer", "kalman_gain", "load_enc_dec", "load_lss_nl", "load_model",
+        "n4sid", "predict_grad", "rbf_kernel", "save_enc_dec", "save_lss_nl", "simulate", "simulate_states",
+        "train_enc_dec",
     ],
     "jbc.control": [
         "ClosedLoopResult", "Controller", "Forecast", "HeatingCurve", "MpcController", "MpcState", "Observation",
@@ -38,10 +40,10 @@ PUBLIC = {
     ],
     "jbc.experiments": [
         "CONTROL_SETS", "CalibrationResult", "ControllerRuns", "Dataset", "Identified", "LossScales", "MULTIPLIERS",
-        "PAPER_LSSNL", "apply_multipliers", "calibrate", "compare_plants", "comparison_controls", "comparison_period",
-        "evaluate_files", "generate", "identify_lss_nl", "load_dataset", "log_multipliers", "lssnl_training_set",
-        "mpc_controller", "neural_training_set", "problem_after_rule_based", "run_controllers", "save_dataset",
-        "score_runs", "test_set",
+        "PAPER_ENCDEC", "PAPER_LSSNL", "TrainedFiles", "apply_multipliers", "calibrate", "compare_plants",
+        "comparison_controls", "comparison_period", "evaluate_files", "generate", "identify_lss_nl", "load_dataset",
+        "log_multipliers", "lssnl_training_set", "mpc_controller", "neural_training_set", "problem_after_rule_based",
+        "run_controllers", "save_dataset", "score_runs", "test_set", "train_enc_dec_files",
     ],
     "jbc.solvers": [
         "BandedLayout", "ClarabelBackend", "Cone", "JaxoptBackend", "Linearization", "MpcConfig", "MpcEvaluation",

@@ -24,7 +24,7 @@ from jbc.eval.kpi import COMFORT_BAND_C, ControlKPIs
 from jbc.signals import Trajectory
 
 __all__ = ["aggregate", "channel_label", "comfort_band", "plot_closed_loop", "plot_controller_comparison",
-           "pyplot"]
+           "plot_training", "pyplot"]
 
 # Short names of the channels for legends and axis labels (the registry's
 # descriptions, `jbc.signals.CHANNELS`, are sentences).
@@ -222,3 +222,29 @@ def plot_controller_comparison(kpis: Mapping[str, ControlKPIs], path, *, title: 
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return fig
+
+
+def plot_training(history: Mapping, path, *, labels=None, title: str = "") -> None:
+    """Training and validation loss against iterations, one colour per instance (log scale).
+
+    ``history``: `jbc.models.enc_dec_training.Trained.history` (``iteration [E]``, ``train_loss`` and
+    ``val_loss [E, I]``).
+    """
+    plt = pyplot()
+    it = np.asarray(history["iteration"])
+    train, val = (np.asarray(history[k]).reshape(len(it), -1) for k in ("train_loss", "val_loss"))
+    labels = labels or [f"instance {i + 1}" for i in range(train.shape[1])]
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for i, label in enumerate(labels):
+        line, = ax.plot(it, val[:, i], label=f"{label} validation")
+        ax.plot(it, train[:, i], color=line.get_color(), alpha=0.5, linestyle="--", label=f"{label} training")
+    ax.set_yscale("log")
+    ax.set_xlabel("iteration (batch)")
+    ax.set_ylabel("mean squared error (standardised y, p_th)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -23,7 +23,15 @@ from jbc.experiments.datasets import (
     save_dataset,
     test_set,
 )
-from jbc.experiments.identification import PAPER_LSSNL, Identified, evaluate_files, identify_lss_nl
+from jbc.experiments.identification import (
+    PAPER_ENCDEC,
+    PAPER_LSSNL,
+    Identified,
+    TrainedFiles,
+    evaluate_files,
+    identify_lss_nl,
+    train_enc_dec_files,
+)
 from jbc.experiments.mpc_runs import mpc_controller, problem_after_rule_based
 from jbc.experiments.plant_comparison import CONTROL_SETS, compare_plants, comparison_controls, comparison_period
 
@@ -34,8 +42,10 @@ __all__ = [
     "ControllerRuns",
     "Dataset",
     "Identified",
+    "TrainedFiles",
     "LossScales",
     "MULTIPLIERS",
+    "PAPER_ENCDEC",
     "PAPER_LSSNL",
     "apply_multipliers",
     "calibrate",
@@ -55,4 +65,5 @@ __all__ = [
     "save_dataset",
     "score_runs",
     "test_set",
+    "train_enc_dec_files",
 ]

@@ -1,9 +1,12 @@
-"""Identification and forecast evaluation of LSS-NL models (paper section 2 and appendix A.2).
+"""Identification and forecast evaluation of the paper's models (paper section 2 and appendix A.2-A.4).
 
 `identify_lss_nl` is ``jbc identify``: the paper's multisine training set
-from a plant, an LSS-NL fit on it and the model file. `evaluate_files` is
-``jbc evaluate``: models from files on the January-April test set (made,
-or read from a dataset file), one-hour and one-day forecast errors.
+from a plant, an LSS-NL fit on it and the model file. `train_enc_dec_files`
+is ``jbc train``: the seven-year piecewise-constant set, ENC-DEC instances
+trained on it under one `jax.vmap` and their model files. `evaluate_files`
+is ``jbc evaluate``: models of either architecture from files on the
+January-April test set (made, or read from a dataset file), one-hour and
+one-day forecast errors.
 """
 
 from __future__ import annotations
@@ -15,14 +18,18 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from jbc.eval.forecast import ForecastErrors, evaluate_models
 from jbc.experiments import datasets
-from jbc.models.lss_nl import LssNl, fit_lss_nl, load_lss_nl, save_lss_nl
+from jbc.models.files import load_model
+from jbc.models.lss_nl import LssNl, fit_lss_nl, save_lss_nl
 from jbc.models.n4sid import N4sidInfo
 from jbc.signals import Trajectory
 from jbc.sims.interface import Plant
 
-__all__ = ["Identified", "PAPER_LSSNL", "evaluate_files", "identify_lss_nl", "model_labels"]
+__all__ = ["Identified", "PAPER_ENCDEC", "PAPER_LSSNL", "TrainedFiles", "evaluate_files", "identify_lss_nl",
+           "model_labels", "train_enc_dec_files"]
 
 #: The paper's appendix tables (LSS-NL rows): MAE T (K), MAE P (kW), sMRAE T, sMRAE P.
 PAPER_LSSNL = {
@@ -32,6 +39,15 @@ PAPER_LSSNL = {
     "one day": {"paper LSS-NL1": (0.97, 3.57, 0.047, 0.55), "paper LSS-NL2": (0.73, 3.24, 0.035, 0.51),
                 "paper LSS-NL3": (0.77, 3.52, 0.037, 0.54), "paper LSS-NL4": (0.81, 3.43, 0.039, 0.54),
                 "paper LSS-NL5": (0.71, 4.33, 0.034, 0.63)},
+}
+#: The same tables' ENC-DEC rows.
+PAPER_ENCDEC = {
+    "one hour": {"paper ENC-DEC1": (0.22, 2.05, 0.010, 0.40), "paper ENC-DEC2": (0.19, 1.90, 0.009, 0.37),
+                 "paper ENC-DEC3": (0.19, 1.93, 0.009, 0.38), "paper ENC-DEC4": (0.24, 2.50, 0.011, 0.54),
+                 "paper ENC-DEC5": (0.20, 1.91, 0.009, 0.37)},
+    "one day": {"paper ENC-DEC1": (0.29, 2.25, 0.014, 0.46), "paper ENC-DEC2": (0.26, 1.91, 0.012, 0.36),
+                "paper ENC-DEC3": (0.28, 1.93, 0.013, 0.38), "paper ENC-DEC4": (0.39, 2.50, 0.019, 0.56),
+                "paper ENC-DEC5": (0.36, 2.04, 0.017, 0.39)},
 }
 
 
@@ -119,7 +135,7 @@ def evaluate_files(paths, test: Trajectory) -> dict[str, dict[str, ForecastError
     gets a `UserWarning` naming it and its file.
     """
     labels = model_labels(paths)
-    models = {label: load_lss_nl(p)[0] for label, p in zip(labels, paths)}
+    models = {label: load_model(p)[0] for label, p in zip(labels, paths)}
     results = evaluate_models(models, test)
     for label, p in zip(labels, paths):
         bad = [w for w, e in results[label].items()
@@ -128,3 +144,73 @@ def evaluate_files(paths, test: Trajectory) -> dict[str, dict[str, ForecastError
             warnings.warn(f"model {label} ({p}): its forecasts hold NaN, so its errors are NaN ({', '.join(bad)} "
                           f"ahead)", UserWarning, stacklevel=2)
     return results
+
+
+@dataclass(frozen=True)
+class TrainedFiles:
+    """What `train_enc_dec_files` returns: the training's result and where each model and the figure went."""
+
+    trained: object  # jbc.models.enc_dec_training.Trained
+    paths: list
+    figure: Path
+    dataset: Path
+
+
+def train_enc_dec_files(out: str | Path, *, config: str = "small", instances: int = 5, years: int = 7, seed: int = 0,
+                        n_past: int = 96, settings=None, plant: Plant | None = None, weather=None,
+                        progress: bool = False) -> TrainedFiles:
+    """The paper's ENC-DEC instances: the neural training set, ``instances`` models trained under one `jax.vmap`.
+
+    Writes into the folder ``out``: ``neural_training.h5`` (the data set, reused when the run starts
+    again), ``training.checkpoint.h5`` (so that an interrupted training resumes to the same
+    parameters), then ``enc_dec1.h5`` ... (instance ``i`` from seed ``i``) and ``training.png``
+    (the loss curves).
+
+    Args:
+      config: ``"small"`` or ``"paper"`` (`jbc.models.enc_dec.CONFIGS`).
+      instances: how many instances (seeds 1 .. ``instances``).
+      years, seed: `jbc.experiments.datasets.neural_training_set`'s.
+      n_past: the encoder length, blocks.
+      settings: a `jbc.models.enc_dec_training.TrainSettings` (default: the paper's).
+      plant, weather: where the data come from (default: the JAX plant, synthetic weather).
+      progress: progress bars over data generation and training.
+    """
+    from jbc.eval.figures import plot_training
+    from jbc.models import enc_dec as ed
+    from jbc.models.enc_dec_training import TrainSettings, train_enc_dec
+
+    if config not in ed.CONFIGS:
+        raise ValueError(f"config: expected one of {sorted(ed.CONFIGS)}, got {config!r}")
+    settings = TrainSettings() if settings is None else settings
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    data_path = folder / "neural_training.h5"
+    if data_path.exists():
+        traj, meta = datasets.load_dataset(data_path)
+        if meta.get("dataset") != "neural_training" or meta.get("years") != years or meta.get("seed") != seed:
+            raise ValueError(f"{data_path}: a data set of {meta.get('dataset')!r}, years {meta.get('years')}, seed "
+                             f"{meta.get('seed')}; this run asks for neural_training, years {years}, seed {seed} "
+                             f"(remove the file or choose another folder)")
+    else:
+        traj, meta = datasets.neural_training_set(years, seed, plant=plant, weather=weather, progress=progress)
+        datasets.save_dataset(traj, data_path, **meta)
+    seeds = list(range(1, int(instances) + 1))
+    trained = train_enc_dec(traj, seeds=seeds, n_past=n_past, config=ed.CONFIGS[config], settings=settings,
+                            checkpoint=folder / "training.checkpoint.h5", progress=progress)
+    paths = []
+    h = trained.history
+    for i, (s, model) in enumerate(zip(seeds, trained.models)):
+        best = int(np.argmin(h["val_loss"][:, i])) if len(h["iteration"]) else None
+        metadata = {"model": "ENC-DEC", "config": config, "sizes": ed.CONFIGS[config].as_dict(), "seed": s,
+                    "n_past": int(n_past), "iterations": trained.iterations,
+                    "best_iteration": trained.best_iteration[i],
+                    "val_loss": float(h["val_loss"][best, i]) if best is not None else None,
+                    "stopped": trained.stopped, "settings": settings.as_dict(), "plant": meta["plant"],
+                    "dataset": meta}
+        path = folder / f"enc_dec{s}.h5"
+        ed.save_enc_dec(model, path, metadata=metadata)
+        paths.append(path)
+    figure = folder / "training.png"
+    plot_training(h, figure, labels=[f"ENC-DEC{s}" for s in seeds],
+                  title=f"ENC-DEC ({config}), {len(seeds)} instances under one vmap")
+    return TrainedFiles(trained, paths, figure, data_path)

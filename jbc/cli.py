@@ -217,7 +217,7 @@ def _cmd_mpc(args) -> int:
         weather, label = _simulation_weather(args)
         name, controller = mpc_controller(args.model, backoff_k=args.backoff, support_min=args.support_min,
                                           horizon=args.horizon,
-                                          max_iter=args.max_iter, curvature=args.curvature)
+                                          max_iter=args.max_iter, curvature=args.curvature, qp_form=args.qp_form)
         runs = run_controllers({name: controller}, plant, weather, start=args.start, days=args.days,
                                warmup_days=args.warmup_days, out=args.out, weather_label=label,
                                progress=not args.quiet)
@@ -284,10 +284,32 @@ def _cmd_identify(args) -> int:
     return 0
 
 
+def _cmd_train(args) -> int:
+    from jbc.experiments.identification import train_enc_dec_files
+    from jbc.models.enc_dec_training import TrainSettings
+
+    settings = TrainSettings(iterations=args.iterations, batch=args.batch, learning_rate=args.learning_rate,
+                             eval_every=args.eval_every, patience=args.patience)
+    with contextlib.ExitStack() as stack:
+        plant, weather = _data_source(args, stack)
+        done = train_enc_dec_files(args.out, config=args.config, instances=args.instances, years=args.years,
+                                   seed=args.seed, n_past=args.n_past, settings=settings, plant=plant,
+                                   weather=weather, progress=not args.quiet)
+    t = done.trained
+    print(f"ENC-DEC ({args.config}) x{args.instances}: {t.iterations} iterations ({t.stopped}), "
+          f"{t.windows_per_s:.0f} windows/s, {t.wall_s:.0f} s")
+    for path, best, val in zip(done.paths, t.best_iteration,
+                               [float(v) for v in (t.history["val_loss"].min(axis=0) if len(t.history["iteration"])
+                                                   else [float("nan")] * len(done.paths))]):
+        print(f"  {path}: best validation loss {val:.4f} at iteration {best}")
+    print(f"figure: {done.figure}\ndata set: {done.dataset}")
+    return 0
+
+
 def _cmd_evaluate(args) -> int:
     from jbc.eval.forecast import WINDOWS, format_forecast_table, plot_error_distributions
     from jbc.experiments import datasets
-    from jbc.experiments.identification import PAPER_LSSNL, evaluate_files, model_labels
+    from jbc.experiments.identification import PAPER_ENCDEC, PAPER_LSSNL, evaluate_files, model_labels
 
     # before the test set is made: a missing model file or one given twice
     missing = [str(p) for p in args.models if not p.is_file()]
@@ -308,7 +330,8 @@ def _cmd_evaluate(args) -> int:
     label = f"{source}, {test.n_steps} blocks from {test.datetimes()[0]}"
     for window in WINDOWS:
         print(format_forecast_table(results, window, title=f"\nForecast errors, {window} ahead ({label})",
-                                    reference=PAPER_LSSNL[window] if args.paper else None))
+                                    reference={**PAPER_LSSNL[window], **PAPER_ENCDEC[window]} if args.paper
+                                    else None))
     if args.plot:
         plot_error_distributions(results, args.plot, title=f"one day ahead, {label}")
         print(f"\nfigure: {args.plot}")
@@ -367,7 +390,8 @@ def build_parser() -> argparse.ArgumentParser:
             description="Closed loop of the paper's MPC (grid exchange under soft comfort constraints, SQP with "
                         "Clarabel QPs) with perfect forecasts; writes the trajectory with each step's solver "
                         "records (HDF5), a figure and the KPI table to --out. Resumes from its checkpoint.")
-    p.add_argument("--model", type=Path, required=True, help="an LSS-NL model file (jbc identify)")
+    p.add_argument("--model", type=Path, required=True,
+                   help="a model file: LSS-NL (jbc identify) or ENC-DEC (jbc train)")
     p.add_argument("--backoff", type=_number_at_least(0.0, "back-off in K"), default=0.0,
                    help="comfort back-off, K: the optimiser sees [19 + K, 24 - K] (default 0, as the paper)")
     p.add_argument("--support-min", type=_number_at_least(0.0, "kernel density"), default=0.0,
@@ -377,6 +401,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-iter", type=_count("QPs"), default=12, help="SQP iterations per step (default 12)")
     p.add_argument("--curvature", choices=("bfgs", "exact", "none"), default="bfgs",
                    help="SQP curvature: per-block BFGS (default), exact PSD-projected Hessian, or none (SLP)")
+    p.add_argument("--qp-form", choices=("auto", "banded", "condensed"), default="auto",
+                   help="the SQP's QPs: the model's states as variables (banded) or whole-horizon Jacobians "
+                        "(condensed); auto (default): banded for LSS-NL, condensed for ENC-DEC")
     closed_loop_args(p, "out/mpc")
     p.set_defaults(run=_cmd_mpc, lock="folder")
 
@@ -419,6 +446,30 @@ def build_parser() -> argparse.ArgumentParser:
     plant_args(p)
     p.set_defaults(run=_cmd_identify, lock="file")
 
+    p = add("train", help="train ENC-DEC models (LSTM encoder-decoder) under one vmap",
+            description="Generate the paper's seven-year piecewise-constant training set and train ENC-DEC "
+                        "instances on it (Adam 1e-4, batches of 200 windows, random decoding lengths, clipping at "
+                        "norm 1, early stopping on validation); writes enc_dec1.h5 ... into --out. An interrupted "
+                        "training resumes from its checkpoint when started again.")
+    p.add_argument("--config", choices=("small", "paper"), default="small",
+                   help="network sizes: small (LSTM 64, MLP 64, 64; CPU) or paper (LSTM 512, MLP 512, 256, 128)")
+    p.add_argument("--instances", type=_count("instances"), default=5, help="models, seeds 1..N (default 5)")
+    p.add_argument("--years", type=_count("years"), default=7, help="training data, years (default 7)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the data set's excitation and weather (default 0)")
+    p.add_argument("--n-past", type=_count("encoder blocks"), default=96, help="encoder length, blocks (default 96)")
+    p.add_argument("--iterations", type=_count("iterations"), default=20_000,
+                   help="most training iterations (default 20000)")
+    p.add_argument("--batch", type=_count("windows"), default=200, help="windows per batch (default 200)")
+    p.add_argument("--learning-rate", type=_positive("learning rate"), default=1e-4,
+                   help="Adam's learning rate (default 1e-4, the paper's)")
+    p.add_argument("--eval-every", type=_count("iterations"), default=250,
+                   help="iterations between validations and checkpoints (default 250)")
+    p.add_argument("--patience", type=_count("validations"), default=10,
+                   help="validations without improvement before stopping (default 10)")
+    p.add_argument("--out", type=_out_folder, default="enc_dec", help="output folder (default enc_dec)")
+    plant_args(p)
+    p.set_defaults(run=_cmd_train, lock="folder")
+
     p = add("evaluate", help="forecast errors of models on the January-April test set",
             description="Sliding windows of one hour and one day; MAE and sMRAE of temperatures and "
                         "thermal power, in the paper's appendix format.")
@@ -426,7 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--test-seed", type=_seed, default=0, help="seed of the test set (default 0)")
     p.add_argument("--stop", default="05-01", help="end of the test set (default 05-01: January to April)")
     p.add_argument("--test-data", type=Path, help="a saved test dataset instead of generating one")
-    p.add_argument("--paper", action="store_true", help="append the paper's LSS-NL rows")
+    p.add_argument("--paper", action="store_true", help="append the paper's LSS-NL and ENC-DEC rows")
     p.add_argument("--plot", type=_out_file, metavar="FILE.png", help="temperature and power error distributions")
     plant_args(p)
     p.set_defaults(run=_cmd_evaluate)

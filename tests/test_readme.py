@@ -38,8 +38,10 @@ def test_readme_has_blocks():
 
 def _param(i: int, block: str):
     # the EnergyPlus block runs EnergyPlus for minutes; tests/test_energyplus_plant.py runs the same loop and replay;
-    # the MPC block compiles a day-ahead SQP (a minute): tests/test_sqp.py and test_mpc.py run its paths
-    marks = [pytest.mark.slow] if "EnergyPlusPlant" in block or "import SqpSettings, solve" in block else []
+    # the MPC block compiles a day-ahead SQP (a minute): tests/test_sqp.py and test_mpc.py run its paths;
+    # the ENC-DEC block makes two data sets and trains (minutes on 2 cores): tests/test_enc_dec.py runs its paths
+    slow = ("EnergyPlusPlant", "import SqpSettings, solve", "train_enc_dec(")
+    marks = [pytest.mark.slow] if any(k in block for k in slow) else []
     return pytest.param(block, id=f"{i}-{_name(block)}", marks=marks)
 
 

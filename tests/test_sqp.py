@@ -14,8 +14,9 @@ from jbc.constraints import LOWER, UPPER, AdmissibleSet, band_violation
 from jbc.solvers import (MpcConfig, MpcProblem, QPSolution, SqpSettings, chain, default_controls, evaluate,
                          horizon_jacobian, linearize, rollout, solve)
 from jbc.solvers.banded_qp import state_scale
-from jbc.solvers.linearize import step_hessians
-from jbc.solvers.sqp import _layout
+from jbc.solvers.condensed_qp import reduced_gradients
+from jbc.solvers.linearize import horizon_linearize, step_hessians
+from jbc.solvers.sqp import _condensed_layout, _layout
 from jbc.status import Status
 from tests.helpers import assert_allclose, synthetic_lss_nl, synthetic_problem
 
@@ -175,20 +176,78 @@ def test_banded_qp_holds_the_current_point_at_the_merit(problem, guarded, contro
                       p_pv=np.asarray(problem.p_pv), rho=100.0, band=(19.0, 24.0), radius=1.0, scale=scale,
                       support=(cfg.support_min, cfg.support_rho))
     ev = jax.jit(evaluate)(problem, controls)
+    v = _point(layout, u, ev, cfg)
+    v[layout.ixn] = np.concatenate([np.asarray(ro.x)[1:], lin.f[-1:]]) / scale
+    _assert_feasible_at_the_merit(qp, v, ev, layout.model_value(v, np.asarray(ro.x), u, B, 100.0, scale,
+                                                                cfg.support_rho))
+    assert (float(ev.support_deficit) > 0) == with_guard
+
+
+def _point(layout, u, ev, cfg):
+    """The QP variables shared by both forms at the linearisation point: u, t = |grid|, s, σ the deficits."""
     v = np.zeros(layout.n_vars)
     v[layout.iu] = u
     v[layout.it] = np.abs(np.asarray(ev.p_grid))
     v[layout.is_] = np.asarray(band_violation(ev.y, 19.0, 24.0))
     v[layout.ir] = np.maximum(cfg.support_min - np.asarray(ev.r), 0.0)
-    v[layout.ixn] = np.concatenate([np.asarray(ro.x)[1:], lin.f[-1:]]) / scale
+    return v
+
+
+def _assert_feasible_at_the_merit(qp, v, ev, model_value):
     r = qp.A @ v - qp.b
     n_eq = qp.cones[0].dim
     assert np.abs(r[:n_eq]).max() < 1e-9
     assert r[n_eq:].max() < 1e-9
     assert np.isclose(qp.objective(v), float(ev.objective), rtol=1e-12)
-    assert np.isclose(layout.model_value(v, np.asarray(ro.x), u, B, 100.0, scale, cfg.support_rho),
-                      float(ev.objective), rtol=1e-12)
-    assert (float(ev.support_deficit) > 0) == with_guard
+    assert np.isclose(model_value, float(ev.objective), rtol=1e-12)
+
+
+@pytest.mark.parametrize("with_guard", [False, True])
+def test_condensed_qp_holds_the_current_point_at_the_merit(problem, guarded, controls, with_guard):
+    """As the banded test: the outputs as variables at their values, t = |grid|, s and σ the deficits."""
+    problem = guarded if with_guard else problem
+    cfg = problem.config
+    u = np.asarray(controls)
+    hl = jax.tree_util.tree_map(np.asarray, jax.jit(horizon_linearize)(problem, controls))
+    ro = _rollout(problem, controls)
+    dy, dz = jax.jit(chain)(_linearize(problem, ro.x, controls))
+    assert_allclose(hl.gy, dy, rtol=1e-9, atol=1e-12)  # the whole-horizon jacfwd is the chained per-block one
+    assert_allclose(hl.gz, dz, rtol=1e-9, atol=1e-12)
+    layout = _condensed_layout(H, 5.0, int(with_guard))
+    B = np.zeros((H, 9, 9))
+    qp = layout.build(hl, u, B, p_other=np.asarray(problem.p_other), p_pv=np.asarray(problem.p_pv), rho=100.0,
+                      band=(19.0, 24.0), radius=1.0, support=(cfg.support_min, cfg.support_rho))
+    ev = jax.jit(evaluate)(problem, controls)
+    v = _point(layout, u, ev, cfg)
+    v[layout.iy], v[layout.iz], v[layout.ivr] = hl.y, hl.z[:, 0], hl.r
+    _assert_feasible_at_the_merit(qp, v, ev, layout.model_value(v, u, B, 100.0, cfg.support_rho))
+
+
+def test_the_condensed_sqp_follows_the_banded_one(problem):
+    """Without curvature both forms solve the same LP in the same trust region: the same iterates, to the
+    QP solver's tolerance. With BFGS their curvatures differ (per block in (x, u), or in u only)."""
+    banded = solve(problem, settings=SqpSettings(curvature="none"))
+    condensed = solve(problem, settings=SqpSettings(curvature="none", qp_form="condensed"))
+    assert banded.iterations == condensed.iterations
+    assert_allclose(np.asarray(condensed.merits), np.asarray(banded.merits), rtol=1e-6)
+    assert_allclose(condensed.u_c, banded.u_c, atol=1e-5)
+    bfgs = solve(problem, settings=SqpSettings(qp_form="condensed"))
+    start = float(evaluate(problem, default_controls(H)).objective)
+    assert bfgs.objective < 0.5 * start and bfgs.constraint_violation <= 1e-9
+    assert np.all(np.diff(bfgs.merits) <= 1e-12)
+
+
+def test_reduced_gradients_are_the_lagrangian_gradient_in_the_controls(problem, controls):
+    hl = jax.tree_util.tree_map(np.asarray, jax.jit(horizon_linearize)(problem, controls))
+    rng = np.random.default_rng(5)
+    w_y, w_z = rng.normal(size=(H, 8)), rng.normal(size=(H, 1))
+
+    def lagrangian(u):
+        ro = rollout(problem, u)
+        return jnp.sum(w_y * ro.y) + jnp.sum(w_z * ro.z)
+
+    g = jax.jit(jax.grad(lagrangian))(controls)
+    assert_allclose(reduced_gradients(hl, w_y, w_z, np.zeros((H, 0))), g, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("curvature", ["bfgs", "exact", "none"])
@@ -314,6 +373,10 @@ def test_bad_problems_and_settings_are_refused(model, problem):
         SqpSettings(max_iter=0)
     with pytest.raises(ValueError, match="SqpSettings.backend"):
         SqpSettings(backend="clarabel")
+    with pytest.raises(ValueError, match="SqpSettings.qp_form"):
+        SqpSettings(qp_form="dense")
+    with pytest.raises(ValueError, match="'exact' needs qp_form='banded'"):
+        SqpSettings(curvature="exact", qp_form="condensed")
 
 
 def test_the_jax_qp_backend_serves_the_sqp(model):

@@ -97,8 +97,9 @@ class MpcController:
         self.predictor = predictor
         self.horizon, self.n_past = int(horizon), int(n_past)
         self.config = config
-        self.settings = settings if settings.backend is not None else dataclasses.replace(settings,
-                                                                                         backend=default_backend())
+        if settings.backend is None:
+            settings = dataclasses.replace(settings, backend=default_backend(settings.qp_form))
+        self.settings = settings
         self.fallback = fallback if fallback is not None else rule_based(20.0)
         self.admissible = config.admissible
         self.name = name or ("MPC" + (f" (back-off {config.backoff_k:g} K)" if config.backoff_k else ""))
@@ -109,6 +110,7 @@ class MpcController:
         config = repr(self.config)
         if not self.config.guarded:  # written as before the support guard existed, so that those runs resume
             config = re.sub(r", support_min=[^,)]*, support_rho=[^,)]*", "", config)
+        settings = repr(settings).replace(", qp_form='banded'", "")  # the default form: as before it existed
         text = f"{self.horizon}|{self.n_past}|{config}|{settings}|{self.settings.backend!r}"
         return (self.predictor, self.fallback), text
 

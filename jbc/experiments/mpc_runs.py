@@ -1,6 +1,6 @@
 """The paper's MPC with a model from a file: what ``jbc mpc`` runs (paper section 3 and Table 2).
 
-`mpc_controller` reads an LSS-NL model file and builds the
+`mpc_controller` reads a model file (LSS-NL or ENC-DEC) and builds the
 `jbc.control.mpc.MpcController` with the paper's problem (grid exchange,
 comfort band [19, 24] degC as an L1 penalty of weight 100, H = 96) and a
 comfort back-off; `jbc.experiments.closed_loops.run_controllers` runs it
@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc.control.mpc import MpcController
-from jbc.models.lss_nl import load_lss_nl
+from jbc.models.files import load_model
 from jbc.signals import DISTURBANCES
 from jbc.solvers.mpc_problem import MpcConfig, MpcProblem
 from jbc.solvers.sqp import SqpSettings
@@ -31,19 +31,30 @@ def run_label(model_path, backoff_k: float, support_min: float = 0.0) -> str:
 
 
 def mpc_controller(model_path, *, backoff_k: float = 0.0, support_min: float = 0.0, horizon: int = 96,
-                   max_iter: int = 12, curvature: str = "bfgs", rho: float = 100.0) -> tuple[str, MpcController]:
+                   max_iter: int = 12, curvature: str = "bfgs", rho: float = 100.0,
+                   qp_form: str = "auto") -> tuple[str, MpcController]:
     """``(run label, controller)`` of the MPC with the model in ``model_path``.
+
+    ``qp_form``: the SQP's QP (`jbc.solvers.sqp.SqpSettings.qp_form`); ``"auto"`` takes the faster one
+    measured for the architecture: banded for LSS-NL (8 states), condensed for ENC-DEC (an LSTM state of
+    2 x 64 or more, BENCHMARKS.md).
 
     Raises:
       ValueError: an unreadable or foreign model file, or a bad setting (named).
     """
-    model, _ = load_lss_nl(model_path)
+    model, _ = load_model(model_path)
+    n_past = 96
+    if type(model).__name__ == "EncDec":
+        model = model.astype(jnp.float64)  # the SQP works in float64; the model was trained in float32
+        n_past = max(n_past, int(model.n_past))
+        qp_form = "condensed" if qp_form == "auto" else qp_form
+    qp_form = "banded" if qp_form == "auto" else qp_form
     stem = Path(model_path).stem
     config = MpcConfig(rho=float(rho), backoff_k=float(backoff_k), support_min=float(support_min))
     options = [f"back-off {backoff_k:g} K"] * bool(backoff_k) + [f"support {support_min:g}"] * bool(support_min)
     name = f"MPC {stem}" + (f" ({', '.join(options)})" if options else "")
-    controller = MpcController(model, horizon=horizon, config=config,
-                               settings=SqpSettings(max_iter=max_iter, curvature=curvature), name=name)
+    controller = MpcController(model, horizon=horizon, n_past=n_past, config=config,
+                               settings=SqpSettings(max_iter=max_iter, curvature=curvature, qp_form=qp_form), name=name)
     return run_label(model_path, backoff_k, support_min), controller
 
 

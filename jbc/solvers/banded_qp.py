@@ -57,11 +57,7 @@ class BandedLayout:
         # row offsets by group
         sizes = {"dyn": H * n, "epi": 2 * H, "comf": 2 * N_Y * H, "supp": n_r * H, "snn": (N_Y + n_r) * H,
                  "tank": n_tank * H, "box": 2 * N_U * H}
-        self.rows = {}
-        r = 0
-        for name, size in sizes.items():
-            self.rows[name] = (r, r + size)
-            r += size
+        self.rows, r = row_groups(sizes)
         self.n_rows = r
         self.cones = (Cone("zero", sizes["dyn"]), Cone("nonneg", r - sizes["dyn"]))
         self._build_pattern()
@@ -141,9 +137,7 @@ class BandedLayout:
         vals += [np.stack([-yx[1:], yx[1:]], axis=1).ravel(), np.stack([-yu, yu], axis=1).ravel(),
                  -ones(2 * N_Y * H)]
         vals += [-lin.rx[1:].ravel(), -lin.ru.ravel(), -ones(self.n_r * H), -ones((N_Y + self.n_r) * H)]
-        if self.tank_margin is not None:
-            vals += [ones(H * len(TANK_INDICES)), -ones(H * len(TANK_INDICES))]
-        vals += [np.tile(np.repeat([1.0, -1.0], N_U), H)]
+        vals += control_values(self)
         A = self._A_csc.copy()
         A.data = np.concatenate(vals)[self._A_perm]
         # right-hand sides: linearisation offsets; block 0's state is data (its x-terms drop out)
@@ -156,24 +150,12 @@ class BandedLayout:
         b_comf = np.stack([d - low, high - d], axis=1)
         r_min, rho_r = support
         e = lin.r - np.einsum("kij,kj->ki", lin.rx, x_prev) - np.einsum("kij,kj->ki", lin.ru, u_bar)
-        lo = np.maximum(LOWER, u_bar - radius)
-        hi = np.minimum(UPPER, u_bar + radius)
         b = [b_dyn.ravel(), np.stack([-c, c], axis=1).ravel(), b_comf.ravel(), (e - r_min).ravel(),
-             np.zeros((N_Y + self.n_r) * H)]
-        if self.tank_margin is not None:
-            b.append(np.full(H * len(TANK_INDICES), -self.tank_margin))
-        b.append(np.stack([hi, -lo], axis=1).ravel())
-        # objective: sum t + rho sum s + 1/2 (v - v̄)' B (v - v̄)
-        P = self._P_csc.copy()
-        P.data = np.asarray(curvature).ravel()[self._P_take][self._P_perm]
-        q = np.zeros(self.n_vars)
-        q[self.it] = 1.0
-        q[self.is_] = rho
-        q[self.ir] = rho_r
+             np.zeros((N_Y + self.n_r) * H)] + control_rhs(self, u_bar, radius)
         v_bar = np.zeros(self.n_vars)
         v_bar[self.iu] = u_bar
         v_bar[self.ixn[:-1]] = x_bar[1:]
-        q -= _sym(P) @ v_bar
+        P, q = objective(self, curvature, rho, rho_r, v_bar)
         return QP(P, q, A, np.concatenate(b), self.cones)
 
     def controls(self, x: np.ndarray) -> np.ndarray:
@@ -207,6 +189,46 @@ class BandedLayout:
         comf = z[slice(*self.rows["comf"])].reshape(H, 2, N_Y)
         supp = z[slice(*self.rows["supp"])].reshape(H, self.n_r)
         return -mu, comf[:, 1] - comf[:, 0], (epi[:, 0] - epi[:, 1])[:, None], -supp
+
+
+def row_groups(sizes: dict) -> tuple[dict, int]:
+    """``({group: (first row, end)}, rows)`` of consecutive row groups of the given sizes."""
+    rows, r = {}, 0
+    for name, size in sizes.items():
+        rows[name] = (r, r + size)
+        r += size
+    return rows, r
+
+
+def control_values(layout) -> list:
+    """The ``A`` values of the rows on the controls alone (tank rule, box), in pattern order (both QP forms)."""
+    H = layout.H
+    vals = []
+    if layout.tank_margin is not None:
+        vals += [np.ones(H * len(TANK_INDICES)), -np.ones(H * len(TANK_INDICES))]
+    return vals + [np.tile(np.repeat([1.0, -1.0], N_U), H)]
+
+
+def control_rhs(layout, u_bar, radius) -> list:
+    """Their right-hand sides: the tank margin, and the box ``max(low, ū - Δ) <= u <= min(high, ū + Δ)``."""
+    lo = np.maximum(LOWER, u_bar - radius)
+    hi = np.minimum(UPPER, u_bar + radius)
+    b = []
+    if layout.tank_margin is not None:
+        b.append(np.full(layout.H * len(TANK_INDICES), -layout.tank_margin))
+    return b + [np.stack([hi, -lo], axis=1).ravel()]
+
+
+def objective(layout, curvature, rho, rho_r, v_bar) -> tuple[sp.csc_matrix, np.ndarray]:
+    """``(P, q)`` of ``sum t + rho sum s + rho_r sum σ + 1/2 (v - v̄)' B (v - v̄)`` (both QP forms)."""
+    P = layout._P_csc.copy()
+    P.data = np.asarray(curvature).ravel()[layout._P_take][layout._P_perm]
+    q = np.zeros(layout.n_vars)
+    q[layout.it] = 1.0
+    q[layout.is_] = rho
+    q[layout.ir] = rho_r
+    q -= _sym(P) @ v_bar
+    return P, q
 
 
 def state_scale(lin) -> np.ndarray:

@@ -22,7 +22,8 @@ from jax.flatten_util import ravel_pytree
 from jbc.pytree import Struct
 from jbc.solvers.mpc_problem import MpcProblem, model_inputs
 
-__all__ = ["Linearization", "Rollout", "chain", "horizon_jacobian", "linearize", "rollout", "step_hessians"]
+__all__ = ["HorizonLinearization", "Linearization", "Rollout", "chain", "horizon_jacobian", "horizon_linearize",
+           "linearize", "rollout", "step_hessians"]
 
 
 class Rollout(Struct):
@@ -62,6 +63,22 @@ class Linearization(Struct):
     r: jax.Array
     rx: jax.Array
     ru: jax.Array
+
+
+class HorizonLinearization(Struct):
+    """Outputs over the horizon and their whole-horizon Jacobians in the controls (the condensed QP's data).
+
+    Attributes:
+      y: ``[H, 8]``; gy ``dy/du_c [H, 8, H, 9]``. z: ``[H, 1]``; gz ``[H, 1, H, 9]``.
+      r: the support ``[H, n_r]``; gr ``[H, n_r, H, 9]``.
+    """
+
+    y: jax.Array
+    gy: jax.Array
+    z: jax.Array
+    gz: jax.Array
+    r: jax.Array
+    gr: jax.Array
 
 
 def flat_step(problem: MpcProblem):
@@ -149,6 +166,20 @@ def chain(lin: Linearization) -> tuple[jax.Array, jax.Array]:
 
     _, (dy, dz) = jax.lax.scan(body, jnp.zeros((n, H, m), lin.fu.dtype), jnp.arange(H))
     return dy, dz
+
+
+def horizon_linearize(problem: MpcProblem, u_c: jax.Array) -> HorizonLinearization:
+    """`HorizonLinearization` at ``u_c [H, 9]``: `jax.jacfwd` of the rollout's ``(y, z, r)`` (``H 9`` tangents).
+
+    For a predictor with a large state this is cheaper than the per-block
+    Jacobians, whose ``fx`` alone is ``[H, n, n]``.
+    """
+    def outputs(u):
+        ro = rollout(problem, u)
+        return (ro.y, ro.z, ro.r), (ro.y, ro.z, ro.r)
+
+    (gy, gz, gr), (y, z, r) = jax.jacfwd(outputs, has_aux=True)(u_c)
+    return HorizonLinearization(y, gy, z, gz, r, gr)
 
 
 def horizon_jacobian(problem: MpcProblem, u_c: jax.Array) -> tuple[jax.Array, jax.Array]:

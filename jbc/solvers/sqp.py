@@ -41,14 +41,16 @@ import numpy as np
 from jbc.models.protocol import RecurrentPredictor
 from jbc.solvers.banded_qp import BandedLayout, state_scale
 from jbc.solvers.clarabel_backend import ClarabelBackend
-from jbc.solvers.linearize import linearize, rollout, step_hessians
+from jbc.solvers.condensed_qp import CondensedLayout, reduced_gradients
+from jbc.solvers.linearize import horizon_linearize, linearize, rollout, step_hessians
 from jbc.solvers.mpc_problem import MpcProblem, evaluate_outputs
 from jbc.solvers.qp import QPBackend
 from jbc.status import Status
 
-__all__ = ["CURVATURES", "SqpSettings", "SqpSolution", "default_backend", "default_controls", "solve"]
+__all__ = ["CURVATURES", "QP_FORMS", "SqpSettings", "SqpSolution", "default_backend", "default_controls", "solve"]
 
 CURVATURES = ("exact", "bfgs", "none")
+QP_FORMS = ("banded", "condensed")
 #: The controls of a cold start (`default_controls`): zones 21, tanks 40, supply 50 degC.
 _COLD_START = np.array([21.0] * 4 + [40.0] * 4 + [50.0])
 
@@ -65,7 +67,11 @@ class SqpSettings:
       eta: the least ratio of actual to predicted merit reduction that accepts a step, in (0, 1).
       tol_abs, tol_rel: the convergence test on the predicted reduction.
       bfgs_init: the initial per-block BFGS matrix, ``bfgs_init * I``.
-      backend: the QP solver (default: a new `default_backend()`; pass one to reuse its set-up
+      qp_form: ``"banded"`` (the predictor's states are QP variables, per-block Jacobians;
+        `jbc.solvers.banded_qp`) or ``"condensed"`` (controls only, whole-horizon Jacobians;
+        `jbc.solvers.condensed_qp`: for predictors with a large state, e.g. ENC-DEC; curvature
+        ``"bfgs"`` or ``"none"``, on the controls of each block).
+      backend: the QP solver (default: a new `default_backend(qp_form)`; pass one to reuse its set-up
         between calls).
     """
 
@@ -78,6 +84,7 @@ class SqpSettings:
     tol_abs: float = 1e-3
     tol_rel: float = 1e-3
     bfgs_init: float = 0.1
+    qp_form: str = "banded"
     backend: QPBackend | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
@@ -85,6 +92,11 @@ class SqpSettings:
             raise ValueError(f"SqpSettings.max_iter: expected an int >= 1, got {self.max_iter!r}")
         if self.curvature not in CURVATURES:
             raise ValueError(f"SqpSettings.curvature: expected one of {CURVATURES}, got {self.curvature!r}")
+        if self.qp_form not in QP_FORMS:
+            raise ValueError(f"SqpSettings.qp_form: expected one of {QP_FORMS}, got {self.qp_form!r}")
+        if self.qp_form == "condensed" and self.curvature == "exact":
+            raise ValueError("SqpSettings.curvature: 'exact' needs qp_form='banded' (its per-block Hessians are in "
+                             "the states too); the condensed form takes 'bfgs' or 'none'")
         for name in ("radius", "radius_max", "radius_min", "bfgs_init"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -147,12 +159,19 @@ class SqpSolution:
     qp_iterations: tuple = ()
 
 
-def default_backend() -> ClarabelBackend:
+def default_backend(qp_form: str = "banded") -> ClarabelBackend:
     """Clarabel as the SQP uses it: no equilibration (its QPs are scaled, `jbc.solvers.banded_qp.state_scale`),
     so that ``solver.update`` reuses the set-up and gives the fresh set-up's result to the last bit, and no
     iterative refinement (half the time per QP on these QPs, the same iterates to the solver's tolerance).
+
+    The condensed QPs (``qp_form="condensed"``) factor with faer: their KKT systems hold a dense block
+    (the whole-horizon Jacobians), where faer's supernodal factorisation was about 3x faster than QDLDL
+    (on the banded QPs it was not faster).
     """
-    return ClarabelBackend(equilibrate_enable=False, iterative_refinement_enable=False)
+    if qp_form not in QP_FORMS:
+        raise ValueError(f"default_backend: qp_form: expected one of {QP_FORMS}, got {qp_form!r}")
+    return ClarabelBackend(equilibrate_enable=False, iterative_refinement_enable=False,
+                           direct_solve_method="faer" if qp_form == "condensed" else "qdldl")
 
 
 def default_controls(horizon: int) -> np.ndarray:
@@ -167,6 +186,7 @@ def _evaluate(problem, u_c):
 
 
 _linearize = jax.jit(linearize)
+_horizon_linearize = jax.jit(horizon_linearize)
 
 
 @jax.jit
@@ -209,6 +229,11 @@ def _bfgs_update(B, s, y):
 @functools.lru_cache(maxsize=16)
 def _layout(horizon: int, n: int, margin, n_r: int = 0) -> BandedLayout:
     return BandedLayout(horizon, n, tank_margin=margin, n_r=n_r)
+
+
+@functools.lru_cache(maxsize=16)
+def _condensed_layout(horizon: int, margin, n_r: int = 0) -> CondensedLayout:
+    return CondensedLayout(horizon, tank_margin=margin, n_r=n_r)
 
 
 def _initial_weights(problem: MpcProblem, ev, n: int):
@@ -260,28 +285,14 @@ def solve(problem: MpcProblem, u0=None, *, settings: SqpSettings = SqpSettings()
     u = np.asarray(cfg.admissible.project(jnp.asarray(np.nan_to_num(u0, nan=0.0)))[0])
     ro, ev = timed("model", _evaluate, problem, jnp.asarray(u))
     merit = float(ev.objective)
-    n = int(ro.x.shape[-1])
-    layout = _layout(H, n, cfg.admissible.tank_hp_margin_k, int(ro.r.shape[-1]))
-    backend = settings.backend if settings.backend is not None else default_backend()
-    lin = timed("derivatives", _linearize, problem, ro.x, jnp.asarray(u))
-    weights = _initial_weights(problem, ev, n)
-    if settings.curvature == "exact":
-        B = timed("derivatives", _curvature, problem, ro.x, jnp.asarray(u), *map(jnp.asarray, weights))
-    lin_np = jax.tree_util.tree_map(np.asarray, lin)
-    scale = state_scale(lin_np)  # the QP's state scaling, fixed for the problem
-    if settings.curvature == "bfgs":  # bfgs_init * I in the QP's scaled variables
-        B = np.broadcast_to(np.diag(settings.bfgs_init / np.concatenate([scale, np.ones(9)]) ** 2), (H, n + 9, n + 9))
-    elif settings.curvature == "none":
-        B = np.zeros((H, n + 9, n + 9))
+    backend = settings.backend if settings.backend is not None else default_backend(settings.qp_form)
+    form = (_CondensedForm if settings.qp_form == "condensed" else _BandedForm)(problem, settings, timed, u, ro, ev)
     radius = settings.radius
     status, message = Status.MAX_ITERATIONS, f"{settings.max_iter} QPs without meeting the convergence test"
     merits, radii, ratios, qp_iters, iterations = [], [], [], [], 0
-    x_bar, B_np = np.asarray(ro.x), np.array(B)
     for _ in range(settings.max_iter):
         t = time.perf_counter()
-        qp = layout.build(lin_np, x_bar, u, B_np, p_other=np.asarray(problem.p_other), p_pv=np.asarray(problem.p_pv),
-                          rho=cfg.rho, band=cfg.band, radius=radius, scale=scale,
-                          support=(cfg.support_min, cfg.support_rho))
+        qp = form.qp(u, radius)
         times["qp_build"] += time.perf_counter() - t
         t = time.perf_counter()
         sol = backend.solve(qp)
@@ -295,32 +306,19 @@ def solve(problem: MpcProblem, u0=None, *, settings: SqpSettings = SqpSettings()
                 status = Status.NUMERICAL_ERROR
             merits.append(merit)
             break
-        predicted = merit - layout.model_value(sol.x, x_bar, u, B_np, cfg.rho, scale, cfg.support_rho)
+        predicted = merit - form.model_value(sol.x, u)
         if predicted <= settings.tol_abs + settings.tol_rel * abs(merit):
             status, message = Status.OK, f"converged: predicted merit reduction {predicted:.3g} after {iterations} QPs"
             merits.append(merit)
             break
-        u_new = np.asarray(cfg.admissible.project(jnp.asarray(layout.controls(sol.x)))[0])
+        u_new = np.asarray(cfg.admissible.project(jnp.asarray(form.layout.controls(sol.x)))[0])
         ro_new, ev_new = timed("model", _evaluate, problem, jnp.asarray(u_new))
         ratio = (merit - float(ev_new.objective)) / predicted
         ratios.append(ratio)
         step = float(np.max(np.abs(u_new - u)))
         if ratio >= settings.eta:
-            w = layout.weights(sol.z, scale)
-            v_old, lin_old = np.concatenate([x_bar, u], axis=-1), lin_np
-            u, ro, ev, merit = u_new, ro_new, ev_new, float(ev_new.objective)
-            x_bar = np.asarray(ro.x)
-            lin = timed("derivatives", _linearize, problem, ro.x, jnp.asarray(u))
-            lin_np = jax.tree_util.tree_map(np.asarray, lin)
-            if settings.curvature == "exact":
-                B_np = np.asarray(timed("derivatives", _curvature, problem, ro.x, jnp.asarray(u),
-                                        *map(jnp.asarray, w)))
-            elif settings.curvature == "bfgs":  # x_0 is data: its part of block 0 never moves
-                step_v = (np.concatenate([x_bar, u], axis=-1) - v_old)
-                step_v[0, :n] = 0.0
-                dgrad = _lagrangian_gradients(lin_np, *w) - _lagrangian_gradients(lin_old, *w)
-                dgrad[0, :n] = 0.0
-                B_np = _bfgs_update(B_np, step_v, dgrad)
+            form.accept(sol.z, u, u_new, ro_new)
+            u, ev, merit = u_new, ev_new, float(ev_new.objective)
         merits.append(merit)
         if ratio < 0.25:
             radius = 0.5 * min(radius, max(step, settings.radius_min))
@@ -332,6 +330,88 @@ def solve(problem: MpcProblem, u0=None, *, settings: SqpSettings = SqpSettings()
             break
     times["total"] = time.perf_counter() - tic
     return _solution(problem, u, ev, status, message, iterations, times, merits, radii, ratios, qp_iters)
+
+
+class _BandedForm:
+    """The banded QP (`jbc.solvers.banded_qp`): per-block Jacobians, curvature in each block's ``(x_k, u_k)``."""
+
+    def __init__(self, problem, settings, timed, u, ro, ev):
+        self.problem, self.settings, self.timed = problem, settings, timed
+        H, cfg = problem.horizon, problem.config
+        n = int(ro.x.shape[-1])
+        self.n = n
+        self.layout = _layout(H, n, cfg.admissible.tank_hp_margin_k, int(ro.r.shape[-1]))
+        lin = timed("derivatives", _linearize, problem, ro.x, jnp.asarray(u))
+        if settings.curvature == "exact":
+            B = timed("derivatives", _curvature, problem, ro.x, jnp.asarray(u),
+                      *map(jnp.asarray, _initial_weights(problem, ev, n)))
+        self.lin = jax.tree_util.tree_map(np.asarray, lin)
+        self.scale = state_scale(self.lin)  # the QP's state scaling, fixed for the problem
+        if settings.curvature == "bfgs":  # bfgs_init * I in the QP's scaled variables
+            B = np.broadcast_to(np.diag(settings.bfgs_init / np.concatenate([self.scale, np.ones(9)]) ** 2),
+                                (H, n + 9, n + 9))
+        elif settings.curvature == "none":
+            B = np.zeros((H, n + 9, n + 9))
+        self.x_bar, self.B = np.asarray(ro.x), np.array(B)
+
+    def qp(self, u, radius):
+        cfg = self.problem.config
+        return self.layout.build(self.lin, self.x_bar, u, self.B, p_other=np.asarray(self.problem.p_other),
+                                 p_pv=np.asarray(self.problem.p_pv), rho=cfg.rho, band=cfg.band, radius=radius,
+                                 scale=self.scale, support=(cfg.support_min, cfg.support_rho))
+
+    def model_value(self, x, u) -> float:
+        cfg = self.problem.config
+        return self.layout.model_value(x, self.x_bar, u, self.B, cfg.rho, self.scale, cfg.support_rho)
+
+    def accept(self, z, u_old, u, ro) -> None:
+        """Relinearise at the accepted ``u`` (rollout ``ro``) and update the curvature with the QP's duals ``z``."""
+        problem, settings, timed, n = self.problem, self.settings, self.timed, self.n
+        w = self.layout.weights(z, self.scale)
+        v_old, lin_old = np.concatenate([self.x_bar, u_old], axis=-1), self.lin
+        self.x_bar = np.asarray(ro.x)
+        self.lin = jax.tree_util.tree_map(np.asarray, timed("derivatives", _linearize, problem, ro.x, jnp.asarray(u)))
+        if settings.curvature == "exact":
+            self.B = np.asarray(timed("derivatives", _curvature, problem, ro.x, jnp.asarray(u), *map(jnp.asarray, w)))
+        elif settings.curvature == "bfgs":  # x_0 is data: its part of block 0 never moves
+            step_v = (np.concatenate([self.x_bar, u], axis=-1) - v_old)
+            step_v[0, :n] = 0.0
+            dgrad = _lagrangian_gradients(self.lin, *w) - _lagrangian_gradients(lin_old, *w)
+            dgrad[0, :n] = 0.0
+            self.B = _bfgs_update(self.B, step_v, dgrad)
+
+
+class _CondensedForm:
+    """The condensed QP (`jbc.solvers.condensed_qp`): whole-horizon Jacobians, damped BFGS on each block's
+    controls with the reduced gradients of the Lagrangian."""
+
+    def __init__(self, problem, settings, timed, u, ro, ev):
+        self.problem, self.settings, self.timed = problem, settings, timed
+        H, cfg = problem.horizon, problem.config
+        self.layout = _condensed_layout(H, cfg.admissible.tank_hp_margin_k, int(ro.r.shape[-1]))
+        self.hl = self._linearize(u)
+        bfgs = settings.curvature == "bfgs"
+        self.B = np.broadcast_to((settings.bfgs_init if bfgs else 0.0) * np.eye(9), (H, 9, 9)).copy()
+
+    def _linearize(self, u):
+        return jax.tree_util.tree_map(np.asarray, self.timed("derivatives", _horizon_linearize, self.problem,
+                                                             jnp.asarray(u)))
+
+    def qp(self, u, radius):
+        cfg = self.problem.config
+        return self.layout.build(self.hl, u, self.B, p_other=np.asarray(self.problem.p_other),
+                                 p_pv=np.asarray(self.problem.p_pv), rho=cfg.rho, band=cfg.band, radius=radius,
+                                 support=(cfg.support_min, cfg.support_rho))
+
+    def model_value(self, x, u) -> float:
+        cfg = self.problem.config
+        return self.layout.model_value(x, u, self.B, cfg.rho, cfg.support_rho)
+
+    def accept(self, z, u_old, u, ro) -> None:
+        w = self.layout.weights(z)
+        hl_old, self.hl = self.hl, self._linearize(u)
+        if self.settings.curvature == "bfgs":
+            self.B = _bfgs_update(self.B, u - u_old, reduced_gradients(self.hl, *w) - reduced_gradients(hl_old, *w))
 
 
 def _solution(problem, u, ev, status, message, iterations, times, merits, radii, ratios, qp_iters) -> SqpSolution:

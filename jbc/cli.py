@@ -108,6 +108,16 @@ def _number_at_least(minimum: float, what: str):
     return parse
 
 
+def _lags(text: str):
+    if text in ("auto", "all"):
+        return None if text == "all" else text
+    try:
+        return _integer(text, "blocks", minimum=0)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of blocks >= 0, 'all' or 'auto', got {text}") \
+            from None
+
+
 def _out_folder(text: str) -> Path:
     path = Path(text)
     if path.exists() and not path.is_dir():
@@ -217,7 +227,8 @@ def _cmd_mpc(args) -> int:
         weather, label = _simulation_weather(args)
         name, controller = mpc_controller(args.model, backoff_k=args.backoff, support_min=args.support_min,
                                           horizon=args.horizon,
-                                          max_iter=args.max_iter, curvature=args.curvature, qp_form=args.qp_form)
+                                          max_iter=args.max_iter, curvature=args.curvature, qp_form=args.qp_form,
+                                          jacobian_lags=args.jacobian_lags)
         runs = run_controllers({name: controller}, plant, weather, start=args.start, days=args.days,
                                warmup_days=args.warmup_days, out=args.out, weather_label=label,
                                progress=not args.quiet)
@@ -296,8 +307,9 @@ def _cmd_train(args) -> int:
                                    seed=args.seed, n_past=args.n_past, settings=settings, plant=plant,
                                    weather=weather, progress=not args.quiet)
     t = done.trained
-    print(f"ENC-DEC ({args.config}) x{args.instances}: {t.iterations} iterations ({t.stopped}), "
-          f"{t.windows_per_s:.0f} windows/s, {t.wall_s:.0f} s")
+    speed = f"{t.windows_per_s:.0f} windows/s, " if t.windows_per_s == t.windows_per_s else ""  # nan: none timed
+    print(f"ENC-DEC ({args.config}) x{args.instances}: {t.iterations} iterations ({t.stopped}), {speed}"
+          f"{t.wall_s:.0f} s in this run")
     for path, best, val in zip(done.paths, t.best_iteration,
                                [float(v) for v in (t.history["val_loss"].min(axis=0) if len(t.history["iteration"])
                                                    else [float("nan")] * len(done.paths))]):
@@ -404,6 +416,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--qp-form", choices=("auto", "banded", "condensed"), default="auto",
                    help="the SQP's QPs: the model's states as variables (banded) or whole-horizon Jacobians "
                         "(condensed); auto (default): banded for LSS-NL, condensed for ENC-DEC")
+    p.add_argument("--jacobian-lags", type=_lags, default="auto",
+                   help="condensed QPs: keep each block's Jacobian in the controls of the last N blocks only "
+                        "(banded rows, an approximation); 'all' for the whole Jacobian; auto (default): 32 for "
+                        "ENC-DEC")
     closed_loop_args(p, "out/mpc")
     p.set_defaults(run=_cmd_mpc, lock="folder")
 

@@ -57,6 +57,8 @@ def assert_one_error(argv, capsys, command, message):
     (["identify", "--gamma", "0"], "--gamma: expected a finite gamma > 0, got 0"),
     (["identify", "--alpha", "inf"], "--alpha: expected a finite alpha > 0, got inf"),
     (["evaluate", "m.h5", "--test-seed", "x"], "--test-seed: expected an integer seed"),
+    (["mpc", "--model", "m.h5", "--jacobian-lags", "-2"],
+     "--jacobian-lags: expected a whole number of blocks >= 0, 'all' or 'auto', got -2"),
     (["train", "--instances", "0"], "--instances: expected a whole number of instances >= 1, got 0"),
     (["train", "--config", "huge"], "--config: invalid choice: 'huge'"),
     (["train", "--n-past", "1.5"], "--n-past: expected a whole number of encoder blocks >= 1, got 1.5"),

@@ -220,3 +220,17 @@ def test_early_stopping_and_bad_arguments(series):
         train_enc_dec(series.isel(0, 200), seeds=(0,), config=CFG, settings=TINY, progress=False)
     with pytest.raises(ValueError, match="seeds"):
         train_enc_dec(series, seeds=(1, 1), config=CFG, settings=TINY, progress=False)
+
+
+def test_jbc_mpc_builds_the_enc_dec_controller_with_condensed_qps(tmp_path, model):
+    from jbc.experiments.mpc_runs import mpc_controller
+
+    path = tmp_path / "enc_dec1.h5"
+    ed.save_enc_dec(model, path)
+    label, controller = mpc_controller(path, backoff_k=1.0)
+    assert label == "mpc_enc_dec1_backoff1"
+    assert controller.predictor.params["head"]["out"]["kernel"].dtype == jnp.float64  # the SQP's precision
+    s = controller.settings
+    assert (s.qp_form, s.jacobian_lags, s.backend.direct_solve_method) == ("condensed", 32, "faer")
+    _, whole = mpc_controller(path, jacobian_lags=None)
+    assert whole.settings.jacobian_lags is None

@@ -202,9 +202,10 @@ def _assert_feasible_at_the_merit(qp, v, ev, model_value):
     assert np.isclose(model_value, float(ev.objective), rtol=1e-12)
 
 
-@pytest.mark.parametrize("with_guard", [False, True])
-def test_condensed_qp_holds_the_current_point_at_the_merit(problem, guarded, controls, with_guard):
-    """As the banded test: the outputs as variables at their values, t = |grid|, s and σ the deficits."""
+@pytest.mark.parametrize("with_guard, lags", [(False, None), (True, None), (True, 2)])
+def test_condensed_qp_holds_the_current_point_at_the_merit(problem, guarded, controls, with_guard, lags):
+    """As the banded test: the outputs as variables at their values, t = |grid|, s and σ the deficits
+    (also with the Jacobian truncated to 2 blocks of lag: the point holds for any approximate Jacobian)."""
     problem = guarded if with_guard else problem
     cfg = problem.config
     u = np.asarray(controls)
@@ -213,7 +214,7 @@ def test_condensed_qp_holds_the_current_point_at_the_merit(problem, guarded, con
     dy, dz = jax.jit(chain)(_linearize(problem, ro.x, controls))
     assert_allclose(hl.gy, dy, rtol=1e-9, atol=1e-12)  # the whole-horizon jacfwd is the chained per-block one
     assert_allclose(hl.gz, dz, rtol=1e-9, atol=1e-12)
-    layout = _condensed_layout(H, 5.0, int(with_guard))
+    layout = _condensed_layout(H, 5.0, int(with_guard), lags)
     B = np.zeros((H, 9, 9))
     qp = layout.build(hl, u, B, p_other=np.asarray(problem.p_other), p_pv=np.asarray(problem.p_pv), rho=100.0,
                       band=(19.0, 24.0), radius=1.0, support=(cfg.support_min, cfg.support_rho))
@@ -221,6 +222,10 @@ def test_condensed_qp_holds_the_current_point_at_the_merit(problem, guarded, con
     v = _point(layout, u, ev, cfg)
     v[layout.iy], v[layout.iz], v[layout.ivr] = hl.y, hl.z[:, 0], hl.r
     _assert_feasible_at_the_merit(qp, v, ev, layout.model_value(v, u, B, 100.0, cfg.support_rho))
+    row = qp.A[slice(*layout.rows["out"])][7 * (9 + int(with_guard))].toarray()[0]  # y_7,0: block 7's first
+    cols = np.flatnonzero(row)
+    first = 0 if lags is None else 7 - lags
+    assert set(cols) - {layout.iy[7, 0]} == set(layout.iu[first:8].ravel())  # the controls of its kept lags
 
 
 def test_the_condensed_sqp_follows_the_banded_one(problem):
@@ -375,6 +380,10 @@ def test_bad_problems_and_settings_are_refused(model, problem):
         SqpSettings(backend="clarabel")
     with pytest.raises(ValueError, match="SqpSettings.qp_form"):
         SqpSettings(qp_form="dense")
+    with pytest.raises(ValueError, match="SqpSettings.jacobian_lags: only the condensed form"):
+        SqpSettings(jacobian_lags=4)
+    with pytest.raises(ValueError, match="SqpSettings.jacobian_lags: expected None or an int >= 0"):
+        SqpSettings(jacobian_lags=-1, qp_form="condensed")
     with pytest.raises(ValueError, match="'exact' needs qp_form='banded'"):
         SqpSettings(curvature="exact", qp_form="condensed")
 

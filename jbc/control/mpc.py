@@ -110,7 +110,8 @@ class MpcController:
         config = repr(self.config)
         if not self.config.guarded:  # written as before the support guard existed, so that those runs resume
             config = re.sub(r", support_min=[^,)]*, support_rho=[^,)]*", "", config)
-        settings = repr(settings).replace(", qp_form='banded'", "")  # the default form: as before it existed
+        # the default QP form: written as before it existed, so that those runs resume
+        settings = repr(settings).replace(", qp_form='banded', jacobian_lags=None", "")
         text = f"{self.horizon}|{self.n_past}|{config}|{settings}|{self.settings.backend!r}"
         return (self.predictor, self.fallback), text
 

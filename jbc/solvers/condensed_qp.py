@@ -24,7 +24,14 @@ Variables, block by block: ``[u_k (9), t_k (1), s_k (8), σ_k (n_r), y_k (8), z_
 
 with the objective ``sum t + rho sum s + rho_r sum σ + 1/2 sum_k d_k' B_k d_k``,
 ``d_k = u_k - ū_k`` and ``B_k`` a ``9 x 9`` curvature per block (quasi-Newton on
-the controls). The pattern is built once per ``H``.
+the controls). The pattern is built once per ``(H, lags)``.
+
+``lags`` keeps only the Jacobian blocks within ``lags`` blocks of the
+diagonal (block ``k``'s outputs in the controls of blocks ``k - lags .. k``):
+an approximate Jacobian, whose QP rows are banded. The SQP judges every step
+on the exact merit, so the approximation changes its steps, not what it
+accepts. On an ENC-DEC instance the entries beyond 32 blocks (8 h) were below
+2e-3 of the largest, and a QP with ``lags=32`` solved 2.2x faster.
 """
 
 from __future__ import annotations
@@ -45,10 +52,11 @@ class CondensedLayout:
 
     Attributes:
       H: horizon. n_r: support slacks per block (1 where guarded, else 0). n_vars, n_rows: QP size.
+      lags: the Jacobian blocks kept below the diagonal (``None``: all; module docstring).
     """
 
-    def __init__(self, H: int, *, tank_margin: float | None, n_r: int = 0):
-        self.H, self.tank_margin, self.n_r = int(H), tank_margin, int(n_r)
+    def __init__(self, H: int, *, tank_margin: float | None, n_r: int = 0, lags: int | None = None):
+        self.H, self.tank_margin, self.n_r, self.lags = int(H), tank_margin, int(n_r), lags
         H, n_r = self.H, self.n_r
         nb = N_U + 1 + N_Y + n_r + N_Y + 1 + n_r
         o = np.arange(H)[:, None] * nb
@@ -67,7 +75,11 @@ class CondensedLayout:
         self.rows, r = row_groups(sizes)
         self.n_rows = r
         self.cones = (Cone("zero", sizes["out"]), Cone("nonneg", r - sizes["out"]))
-        self._K, self._J = np.tril_indices(H)  # the (k, j) pairs with j <= k: block k's outputs in block j's controls
+        # the (k, j) pairs with j <= k (within ``lags`` of k): block k's outputs in block j's controls
+        self._K, self._J = np.tril_indices(H)
+        if lags is not None:
+            keep = self._K - self._J <= lags
+            self._K, self._J = self._K[keep], self._J[keep]
         self._build_pattern()
 
     def _row(self, name: str, shape) -> np.ndarray:
@@ -118,13 +130,16 @@ class CondensedLayout:
         G = np.concatenate([hl.gy, hl.gz, hl.gr], axis=1)              # [H, 8 + 1 + n_r, H, 9]
         v = np.concatenate([hl.y, hl.z, hl.r], axis=1)                 # [H, 8 + 1 + n_r]
         ones = np.ones
-        vals = [ones((N_Y + 1 + n_r) * H), -G[K, :, J].ravel()]
+        Gp = G[K, :, J]                                                # [pairs, 8 + 1 + n_r, 9]
+        vals = [ones((N_Y + 1 + n_r) * H), -Gp.ravel()]
         vals += [np.tile([1.0, -1.0], H), -ones(2 * H)]
         vals += [np.tile(np.repeat([-1.0, 1.0], N_Y), H), -ones(2 * N_Y * H)]
         vals += [-ones(n_r * H), -ones(n_r * H), -ones((N_Y + n_r) * H)] + control_values(self)
         A = self._A_csc.copy()
         A.data = np.concatenate(vals)[self._A_perm]
-        b_out = v - np.einsum("kijm,jm->ki", G, u_bar)                 # the outputs at ū less G ū
+        Gu = np.zeros_like(v)
+        np.add.at(Gu, K, np.einsum("pim,pm->pi", Gp, u_bar[J]))
+        b_out = v - Gu                                                 # the outputs at ū less G ū
         c = p_other - p_pv
         low, high = band
         r_min, rho_r = support

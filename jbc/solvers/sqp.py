@@ -71,6 +71,9 @@ class SqpSettings:
         `jbc.solvers.banded_qp`) or ``"condensed"`` (controls only, whole-horizon Jacobians;
         `jbc.solvers.condensed_qp`: for predictors with a large state, e.g. ENC-DEC; curvature
         ``"bfgs"`` or ``"none"``, on the controls of each block).
+      jacobian_lags: condensed form only: keep the Jacobian of each block's outputs in the controls
+        of the last ``jacobian_lags`` blocks before it and itself, an approximation that makes the
+        QP banded (``None``: the whole Jacobian).
       backend: the QP solver (default: a new `default_backend(qp_form)`; pass one to reuse its set-up
         between calls).
     """
@@ -85,6 +88,7 @@ class SqpSettings:
     tol_rel: float = 1e-3
     bfgs_init: float = 0.1
     qp_form: str = "banded"
+    jacobian_lags: int | None = None
     backend: QPBackend | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
@@ -94,6 +98,12 @@ class SqpSettings:
             raise ValueError(f"SqpSettings.curvature: expected one of {CURVATURES}, got {self.curvature!r}")
         if self.qp_form not in QP_FORMS:
             raise ValueError(f"SqpSettings.qp_form: expected one of {QP_FORMS}, got {self.qp_form!r}")
+        lags = self.jacobian_lags
+        if lags is not None and (isinstance(lags, bool) or not isinstance(lags, (int, np.integer)) or lags < 0):
+            raise ValueError(f"SqpSettings.jacobian_lags: expected None or an int >= 0, got {lags!r}")
+        if lags is not None and self.qp_form != "condensed":
+            raise ValueError("SqpSettings.jacobian_lags: only the condensed form truncates its Jacobians "
+                             "(qp_form='condensed')")
         if self.qp_form == "condensed" and self.curvature == "exact":
             raise ValueError("SqpSettings.curvature: 'exact' needs qp_form='banded' (its per-block Hessians are in "
                              "the states too); the condensed form takes 'bfgs' or 'none'")
@@ -232,8 +242,8 @@ def _layout(horizon: int, n: int, margin, n_r: int = 0) -> BandedLayout:
 
 
 @functools.lru_cache(maxsize=16)
-def _condensed_layout(horizon: int, margin, n_r: int = 0) -> CondensedLayout:
-    return CondensedLayout(horizon, tank_margin=margin, n_r=n_r)
+def _condensed_layout(horizon: int, margin, n_r: int = 0, lags: int | None = None) -> CondensedLayout:
+    return CondensedLayout(horizon, tank_margin=margin, n_r=n_r, lags=lags)
 
 
 def _initial_weights(problem: MpcProblem, ev, n: int):
@@ -388,7 +398,8 @@ class _CondensedForm:
     def __init__(self, problem, settings, timed, u, ro, ev):
         self.problem, self.settings, self.timed = problem, settings, timed
         H, cfg = problem.horizon, problem.config
-        self.layout = _condensed_layout(H, cfg.admissible.tank_hp_margin_k, int(ro.r.shape[-1]))
+        self.layout = _condensed_layout(H, cfg.admissible.tank_hp_margin_k, int(ro.r.shape[-1]),
+                                        settings.jacobian_lags)
         self.hl = self._linearize(u)
         bfgs = settings.curvature == "bfgs"
         self.B = np.broadcast_to((settings.bfgs_init if bfgs else 0.0) * np.eye(9), (H, 9, 9)).copy()

@@ -1,10 +1,13 @@
-"""A trust-region SQP for the MPC problem of one step (`jbc.solvers.mpc_problem`), with banded QPs.
+"""A trust-region SQP for the MPC problem of one step (`jbc.solvers.mpc_problem`), with banded or condensed QPs.
 
 Each iteration linearises the predictor's recursion per block at the
 current controls (`jbc.solvers.linearize`: `jax.jacfwd` under `jax.vmap`),
 builds the banded QP (`jbc.solvers.banded_qp`: states as variables,
 ``|.|`` exactly by epigraph variables, comfort by L1 slacks) and solves it
-with a `jbc.solvers.qp.QPBackend` (Clarabel by default). The step is
+with a `jbc.solvers.qp.QPBackend` (Clarabel by default). For a predictor
+with a large state (ENC-DEC) ``SqpSettings.qp_form="condensed"`` takes the
+whole-horizon Jacobians instead (`jbc.solvers.linearize.horizon_linearize`,
+`jbc.solvers.condensed_qp`), in the same loop. The step is
 judged on the exact L1 merit, which is the problem's objective itself
 (`jbc.solvers.mpc_problem.evaluate`: the hard constraints are linear and
 every iterate meets them): accepted when the actual reduction is at least

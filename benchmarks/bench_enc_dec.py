@@ -2,6 +2,7 @@
 
     python benchmarks/bench_enc_dec.py [--sections derivatives,training,qp,step] [--configs small,paper]
                                        [--model SMALL.h5] [--torch-python /tmp/torchvenv/bin/python] [--repeats 3]
+                                       [--qp-forms banded,condensed,lags32,order16,order24]
 
 Sections (each prints a Markdown table; medians of ``--repeats`` after a compiling call):
 
@@ -19,9 +20,10 @@ Sections (each prints a Markdown table; medians of ``--repeats`` after a compili
   (`benchmarks/bench_enc_dec_torch.py`, run as a subprocess in its own
   environment), as ratios measured in this run.
 - ``qp``: one cold SQP solve (12 QPs, BFGS) of
-  `jbc.experiments.mpc_runs.problem_after_rule_based` with the banded and the
-  condensed QP (`jbc.solvers.sqp.SqpSettings.qp_form`; condensed with the whole
-  Jacobian and with ``jacobian_lags=32``), objective and time split.
+  `jbc.experiments.mpc_runs.problem_after_rule_based` with the QP forms of
+  ``--qp-forms`` (`jbc.solvers.sqp.SqpSettings`): ``banded``, ``condensed`` (the
+  whole Jacobian), ``lagsN`` (``jacobian_lags=N``) and ``orderN``
+  (``reduced_order=N``), objective and time split; also after 30 QPs.
   The banded form is not run for the paper's size: its QPs would carry
   96 x 1024 state variables and about 1e8 nonzeros.
 - ``step``: a day (``--step-blocks``) of closed loop (`jbc.control.mpc.MpcController`, warm started) on
@@ -181,7 +183,17 @@ def training(configs, torch_python, lengths=(8, 32, 144)) -> None:
             print(f"| small | {length} | {v:.0f} | {s:.0f} | {v / s:.2f} |", flush=True)
 
 
-def qp_forms(configs, model_path, repeats) -> None:
+def _qp_form(label: str) -> dict:
+    """``SqpSettings`` arguments of a ``--qp-forms`` entry."""
+    if label in ("banded", "condensed"):
+        return {"qp_form": label}
+    for prefix, key in (("lags", "jacobian_lags"), ("order", "reduced_order")):
+        if label.startswith(prefix) and label[len(prefix):].isdigit():
+            return {"qp_form": "condensed", key: int(label[len(prefix):])}
+    raise SystemExit(f"--qp-forms: expected banded, condensed, lagsN or orderN, got {label!r}")
+
+
+def qp_forms(configs, model_path, repeats, forms) -> None:
     from jbc.experiments.mpc_runs import problem_after_rule_based
     from jbc.models import load_model
     from jbc.sims.weather import synthetic_weather
@@ -189,22 +201,26 @@ def qp_forms(configs, model_path, repeats) -> None:
 
     weather = synthetic_weather("barcelona", seed=1, years=1)
     print("\n| size | QP form | objective after 12 QPs | time (s) | derivatives | QP build | QP solve | "
-          "Clarabel iterations per QP |")
-    print("|---|---|---|---|---|---|---|---|")
+          "Clarabel iterations per QP | objective after 30 QPs | time (s) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name in configs:
         model = load_model(model_path)[0].astype(jnp.float64) if (model_path and name == "small") \
             else _model(name, jnp.float64)
         problem = problem_after_rule_based(model, weather, start="02-10")
-        combos = [("banded", None)] if name == "small" else []
-        for form, lags in combos + [("condensed", None), ("condensed", 32)]:
-            settings = sqp.SqpSettings(qp_form=form, jacobian_lags=lags)
+        for label in forms:
+            if label == "banded" and name != "small":
+                continue
+            settings = sqp.SqpSettings(**_qp_form(label))
             sqp.solve(problem, settings=dataclasses.replace(settings, max_iter=1))  # compiles
-            sols = [sqp.solve(problem, settings=settings) for _ in range(repeats if form == "condensed" else 1)]
+            sols = [sqp.solve(problem, settings=settings) for _ in range(repeats if label != "banded" else 1)]
             sol = sorted(sols, key=lambda s: s.time_s["total"])[len(sols) // 2]
+            long = sqp.solve(problem, settings=dataclasses.replace(settings, max_iter=30)) \
+                if label != "banded" else None
             ts = sol.time_s
-            label = form + ("" if lags is None else f", lags {lags}")
+            tail = f"{long.objective:.2f} | {long.time_s['total']:.2f}" if long is not None else "- | -"
             print(f"| {name} | {label} | {sol.objective:.2f} | {ts['total']:.2f} | {ts['derivatives']:.2f} | "
-                  f"{ts['qp_build']:.2f} | {ts['qp_solve']:.2f} | {np.median(sol.qp_iterations):.0f} |", flush=True)
+                  f"{ts['qp_build']:.2f} | {ts['qp_solve']:.2f} | {np.median(sol.qp_iterations):.0f} | {tail} |",
+                  flush=True)
 
 
 def step_times(model_path, n_blocks: int = 96) -> None:
@@ -223,8 +239,9 @@ def step_times(model_path, n_blocks: int = 96) -> None:
                           progress=True)
     t = np.asarray(res.trajectory["solve_time_s"])
     it = np.asarray(res.trajectory["iterations"])
-    print(f"\nclosed-loop step ({model_path}, {controller.settings.qp_form} QPs, Jacobian lags "
-          f"{controller.settings.jacobian_lags}): median {np.median(t):.2f} s, 95th "
+    st = controller.settings
+    print(f"\nclosed-loop step ({model_path}, {st.qp_form} QPs, Jacobian lags {st.jacobian_lags}, reduced order "
+          f"{st.reduced_order}): median {np.median(t):.2f} s, 95th "
           f"percentile {np.percentile(t, 95):.2f} s, max {np.max(t):.2f} s over {len(t)} steps; median "
           f"{np.median(it):.0f} QPs; {res.n_fallback} fallbacks")
 
@@ -238,6 +255,8 @@ def main(argv=None) -> int:
     p.add_argument("--torch-python", help="the python of an environment with PyTorch, for the training peer")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--step-blocks", type=int, default=96, help="recorded closed-loop steps of the step section")
+    p.add_argument("--qp-forms", default="banded,condensed,lags32,order16,order24",
+                   help="the qp section's QP forms: banded, condensed, lagsN, orderN")
     args = p.parse_args(argv)
     configs = args.configs.split(",")
     sections = args.sections.split(",")
@@ -248,7 +267,7 @@ def main(argv=None) -> int:
     if "training" in sections:
         training(configs, args.torch_python)
     if "qp" in sections:
-        qp_forms(configs, args.model, args.repeats)
+        qp_forms(configs, args.model, args.repeats, args.qp_forms.split(","))
     if "step" in sections:
         step_times(args.model, args.step_blocks)
     return 0

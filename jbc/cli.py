@@ -118,6 +118,16 @@ def _lags(text: str):
             from None
 
 
+def _order(text: str):
+    if text in ("auto", "none"):
+        return None if text == "none" else text
+    try:
+        return _integer(text, "states", minimum=1)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of states >= 1, 'none' or 'auto', got {text}") \
+            from None
+
+
 def _out_folder(text: str) -> Path:
     path = Path(text)
     if path.exists() and not path.is_dir():
@@ -228,7 +238,7 @@ def _cmd_mpc(args) -> int:
         name, controller = mpc_controller(args.model, backoff_k=args.backoff, support_min=args.support_min,
                                           horizon=args.horizon,
                                           max_iter=args.max_iter, curvature=args.curvature, qp_form=args.qp_form,
-                                          jacobian_lags=args.jacobian_lags)
+                                          jacobian_lags=args.jacobian_lags, reduced_order=args.reduced_order)
         runs = run_controllers({name: controller}, plant, weather, start=args.start, days=args.days,
                                warmup_days=args.warmup_days, out=args.out, weather_label=label,
                                progress=not args.quiet)
@@ -418,8 +428,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "(condensed); auto (default): banded for LSS-NL, condensed for ENC-DEC")
     p.add_argument("--jacobian-lags", type=_lags, default="auto",
                    help="condensed QPs: keep each block's Jacobian in the controls of the last N blocks only "
-                        "(banded rows, an approximation); 'all' for the whole Jacobian; auto (default): 32 for "
-                        "ENC-DEC")
+                        "(banded rows, an approximation); 'all' (auto, the default) for the whole Jacobian")
+    p.add_argument("--reduced-order", type=_order, default="auto",
+                   help="condensed QPs: write the outputs through a balanced reduction of the model's linearised "
+                        "recursion with N states (banded rows, an approximation); 'none' for the whole Jacobian; "
+                        "auto (default): 16 for ENC-DEC unless --jacobian-lags is given")
     closed_loop_args(p, "out/mpc")
     p.set_defaults(run=_cmd_mpc, lock="folder")
 

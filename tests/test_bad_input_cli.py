@@ -59,6 +59,8 @@ def assert_one_error(argv, capsys, command, message):
     (["evaluate", "m.h5", "--test-seed", "x"], "--test-seed: expected an integer seed"),
     (["mpc", "--model", "m.h5", "--jacobian-lags", "-2"],
      "--jacobian-lags: expected a whole number of blocks >= 0, 'all' or 'auto', got -2"),
+    (["mpc", "--model", "m.h5", "--reduced-order", "0"],
+     "--reduced-order: expected a whole number of states >= 1, 'none' or 'auto', got 0"),
     (["train", "--instances", "0"], "--instances: expected a whole number of instances >= 1, got 0"),
     (["train", "--config", "huge"], "--config: invalid choice: 'huge'"),
     (["train", "--n-past", "1.5"], "--n-past: expected a whole number of encoder blocks >= 1, got 1.5"),

@@ -231,6 +231,30 @@ def test_jbc_mpc_builds_the_enc_dec_controller_with_condensed_qps(tmp_path, mode
     assert label == "mpc_enc_dec1_backoff1"
     assert controller.predictor.params["head"]["out"]["kernel"].dtype == jnp.float64  # the SQP's precision
     s = controller.settings
-    assert (s.qp_form, s.jacobian_lags, s.backend.direct_solve_method) == ("condensed", 32, "faer")
+    assert (s.qp_form, s.reduced_order, s.jacobian_lags, s.backend.direct_solve_method) == \
+        ("condensed", 16, None, "faer")
     _, whole = mpc_controller(path, jacobian_lags=None)
-    assert whole.settings.jacobian_lags is None
+    assert (whole.settings.jacobian_lags, whole.settings.reduced_order) == (None, None)
+    _, lags = mpc_controller(path, jacobian_lags=32)
+    assert (lags.settings.jacobian_lags, lags.settings.reduced_order) == (32, None)
+
+
+def test_the_balanced_reduction_of_the_decoder_is_exact_at_its_state_size(model):
+    """The decoder's state (2 x 8) reduced to 16 states keeps its whole-horizon Jacobian (rounding only);
+    its Hankel singular values fall fast, so 4 states keep it within 1e-3 of its largest entry."""
+    from jbc.solvers.linearize import Linearization, chain, horizon_linearize
+    from jbc.solvers.reduction import reduced_linearize
+    from tests.helpers import synthetic_problem
+
+    problem = synthetic_problem(model, 12)
+    u = jnp.asarray(np.tile([21.0] * 4 + [40.0] * 4 + [50.0], (12, 1)))
+    hl = jax.jit(horizon_linearize)(problem, u)
+    J = np.concatenate([hl.gy, hl.gz], axis=1)
+    errors = {}
+    for order in (16, 4):
+        red, _ = jax.jit(reduced_linearize, static_argnums=(2, 3))(problem, u, order, 16)
+        lin = Linearization(None, red.a, red.b, None, red.c[:, :8], red.d[:, :8], None, red.c[:, 8:9],
+                            red.d[:, 8:9], None, red.c[:, 9:], red.d[:, 9:])
+        errors[order] = np.abs(np.concatenate(jax.jit(chain)(lin), axis=1) - J).max() / np.abs(J).max()
+        assert np.all(np.diff(np.asarray(red.hsv)[1:], axis=1) <= 0)  # sorted, largest first
+    assert errors[16] < 1e-9 and 1e-9 < errors[4] < 1e-3, errors

@@ -15,7 +15,8 @@ from jbc.solvers import (MpcConfig, MpcProblem, QPSolution, SqpSettings, chain, 
                          horizon_jacobian, linearize, rollout, solve)
 from jbc.solvers.banded_qp import state_scale
 from jbc.solvers.condensed_qp import reduced_gradients
-from jbc.solvers.linearize import horizon_linearize, step_hessians
+from jbc.solvers.linearize import Linearization, horizon_linearize, step_hessians
+from jbc.solvers.reduction import output_vjp, reduced_adjoint, reduced_linearize
 from jbc.solvers.sqp import _condensed_layout, _layout
 from jbc.status import Status
 from tests.helpers import assert_allclose, synthetic_lss_nl, synthetic_problem
@@ -202,10 +203,12 @@ def _assert_feasible_at_the_merit(qp, v, ev, model_value):
     assert np.isclose(model_value, float(ev.objective), rtol=1e-12)
 
 
-@pytest.mark.parametrize("with_guard, lags", [(False, None), (True, None), (True, 2)])
-def test_condensed_qp_holds_the_current_point_at_the_merit(problem, guarded, controls, with_guard, lags):
+@pytest.mark.parametrize("with_guard, lags, order", [(False, None, None), (True, None, None), (True, 2, None),
+                                                     (True, None, 3)])
+def test_condensed_qp_holds_the_current_point_at_the_merit(problem, guarded, controls, with_guard, lags, order):
     """As the banded test: the outputs as variables at their values, t = |grid|, s and σ the deficits
-    (also with the Jacobian truncated to 2 blocks of lag: the point holds for any approximate Jacobian)."""
+    (also with the Jacobian truncated to 2 blocks of lag, or through a reduced recursion of order 3 whose
+    states are 0 at the point: the point holds for any approximate Jacobian)."""
     problem = guarded if with_guard else problem
     cfg = problem.config
     u = np.asarray(controls)
@@ -214,18 +217,52 @@ def test_condensed_qp_holds_the_current_point_at_the_merit(problem, guarded, con
     dy, dz = jax.jit(chain)(_linearize(problem, ro.x, controls))
     assert_allclose(hl.gy, dy, rtol=1e-9, atol=1e-12)  # the whole-horizon jacfwd is the chained per-block one
     assert_allclose(hl.gz, dz, rtol=1e-9, atol=1e-12)
-    layout = _condensed_layout(H, 5.0, int(with_guard), lags)
+    layout = _condensed_layout(H, 5.0, int(with_guard), lags, order)
+    if order is not None:
+        hl = jax.tree_util.tree_map(np.asarray, jax.jit(reduced_linearize, static_argnums=2)(problem, controls,
+                                                                                           order)[0])
     B = np.zeros((H, 9, 9))
     qp = layout.build(hl, u, B, p_other=np.asarray(problem.p_other), p_pv=np.asarray(problem.p_pv), rho=100.0,
                       band=(19.0, 24.0), radius=1.0, support=(cfg.support_min, cfg.support_rho))
     ev = jax.jit(evaluate)(problem, controls)
     v = _point(layout, u, ev, cfg)
-    v[layout.iy], v[layout.iz], v[layout.ivr] = hl.y, hl.z[:, 0], hl.r
+    v[layout.iy], v[layout.iz], v[layout.ivr] = ev.y, ev.z[:, 0], ev.r
     _assert_feasible_at_the_merit(qp, v, ev, layout.model_value(v, u, B, 100.0, cfg.support_rho))
     row = qp.A[slice(*layout.rows["out"])][7 * (9 + int(with_guard))].toarray()[0]  # y_7,0: block 7's first
-    cols = np.flatnonzero(row)
-    first = 0 if lags is None else 7 - lags
-    assert set(cols) - {layout.iy[7, 0]} == set(layout.iu[first:8].ravel())  # the controls of its kept lags
+    cols = set(np.flatnonzero(row)) - {layout.iy[7, 0]}
+    if order is None:
+        first = 0 if lags is None else 7 - lags
+        assert cols == set(layout.iu[first:8].ravel())  # the controls of its kept lags
+    else:  # its own controls and reduced state, which the state rows tie to the block before
+        assert cols == set(layout.iu[7]) | set(layout.ixi[7])
+        state = qp.A[slice(*layout.rows["state"])][7 * order].toarray()[0]
+        assert set(np.flatnonzero(state)) <= {layout.ixi[7, 0]} | set(layout.ixi[6]) | set(layout.iu[6])
+
+
+def _reduced_jacobian(red):
+    """The whole-horizon Jacobians ``(dy, dz)`` of a `ReducedLinearization`, by `chain` of its recursion."""
+    lin = Linearization(None, red.a, red.b, None, red.c[:, :8], red.d[:, :8], None, red.c[:, 8:9], red.d[:, 8:9],
+                        None, red.c[:, 9:], red.d[:, 9:])
+    return jax.jit(chain)(lin)
+
+
+def test_the_reduced_recursion_at_full_order_is_exact_and_its_adjoints_are_the_jacobians(problem, controls):
+    """At the state size (4) the balanced reduction keeps the whole recursion: its chained Jacobian is the
+    whole-horizon jacfwd (rounding only); at order 2 it is an approximation. The reduced recursion's adjoint
+    is its transposed Jacobian times the weights, and the rollout's VJP the exact one's."""
+    hl = jax.jit(horizon_linearize)(problem, controls)
+    J = np.concatenate([hl.gy, hl.gz], axis=1)                     # [H, 9, H, 9]
+    w = jnp.asarray(np.random.default_rng(2).normal(size=(H, 9)))
+    assert_allclose(jax.jit(output_vjp)(problem, controls, w), np.einsum("ki,kijm->jm", w, J), rtol=1e-9, atol=1e-12)
+    errors = {}
+    for order in (4, 2):
+        red, _ = jax.jit(reduced_linearize, static_argnums=(2, 3))(problem, controls, order, 4)
+        assert_allclose(red.o, np.concatenate([hl.y, hl.z], axis=1), rtol=1e-12)
+        Jr = np.concatenate(_reduced_jacobian(red), axis=1)
+        errors[order] = np.abs(Jr - J).max()
+        assert_allclose(jax.jit(reduced_adjoint)(red, w), np.einsum("ki,kijm->jm", w, Jr), rtol=1e-9, atol=1e-12)
+    top = np.abs(J).max()
+    assert errors[4] < 1e-9 * top and errors[2] > 1e-4 * top  # exact at full order, approximate below
 
 
 def test_the_condensed_sqp_follows_the_banded_one(problem):
@@ -240,6 +277,39 @@ def test_the_condensed_sqp_follows_the_banded_one(problem):
     start = float(evaluate(problem, default_controls(H)).objective)
     assert bfgs.objective < 0.5 * start and bfgs.constraint_violation <= 1e-9
     assert np.all(np.diff(bfgs.merits) <= 1e-12)
+
+
+@pytest.mark.parametrize("approximation, within", [(dict(reduced_order=4), 1.0), (dict(jacobian_lags=5), 1.05),
+                                                   (dict(reduced_order=3), 2.0)])
+def test_the_sqp_over_approximate_condensed_jacobians(problem, approximation, within):
+    """At full order (4) the reduced recursion is exact: the whole Jacobian's iterates. Below it the SQP
+    still judges each step on the exact merit: the merit never rises and hard constraints hold, but where
+    it stops depends on the approximation. Active comfort rows are kinks of the exact L1 merit that an
+    approximate Jacobian misplaces, so the trust region can stall short of the exact solution: on this
+    random model (4 states of similar weight) 5 blocks of lag end 2 % above the whole Jacobian's
+    objective, order 3 at 1.9x (an ENC-DEC's Hankel singular values fall far faster, `jbc.solvers.reduction`)."""
+    whole = solve(problem, settings=SqpSettings(curvature="none", qp_form="condensed", max_iter=40))
+    sol = solve(problem, settings=SqpSettings(curvature="none", qp_form="condensed", max_iter=40, **approximation))
+    assert whole.status == sol.status == Status.OK, (whole.message, sol.message)
+    if approximation.get("reduced_order") == 4:
+        assert sol.iterations == whole.iterations
+        assert_allclose(np.asarray(sol.merits), np.asarray(whole.merits), rtol=1e-6)
+    assert np.all(np.diff(sol.merits) <= 1e-12) and sol.constraint_violation <= 1e-9
+    assert sol.objective <= within * whole.objective * (1 + 1e-9)
+
+
+def test_the_lag_correction_is_the_dropped_part_of_the_gradient(problem, controls):
+    """``correction(w)`` plus the gradient through the kept blocks is the whole Jacobian's ``J' w``."""
+    hl = jax.tree_util.tree_map(np.asarray, jax.jit(horizon_linearize)(problem, controls))
+    rng = np.random.default_rng(6)
+    w_y, w_z, w_r = rng.normal(size=(H, 8)), rng.normal(size=(H, 1)), np.zeros((H, 0))
+    layout = _condensed_layout(H, 5.0, 0, 2)
+    k, j = np.arange(H)[:, None], np.arange(H)[None, :]
+    kept = ((k >= j) & (k - j <= 2)).astype(float)
+    kept_gradient = (np.einsum("ki,kijm,kj->jm", w_y, hl.gy, kept) + np.einsum("ki,kijm,kj->jm", w_z, hl.gz, kept))
+    assert_allclose(layout.correction(hl, w_y, w_z, w_r) + kept_gradient, reduced_gradients(hl, w_y, w_z, w_r),
+                    rtol=1e-12, atol=1e-14)
+    assert _condensed_layout(H, 5.0, 0, None).correction(hl, w_y, w_z, w_r) is None
 
 
 def test_reduced_gradients_are_the_lagrangian_gradient_in_the_controls(problem, controls):
@@ -384,6 +454,12 @@ def test_bad_problems_and_settings_are_refused(model, problem):
         SqpSettings(jacobian_lags=4)
     with pytest.raises(ValueError, match="SqpSettings.jacobian_lags: expected None or an int >= 0"):
         SqpSettings(jacobian_lags=-1, qp_form="condensed")
+    with pytest.raises(ValueError, match="SqpSettings.reduced_order: only the condensed form"):
+        SqpSettings(reduced_order=4)
+    with pytest.raises(ValueError, match="SqpSettings.reduced_order: expected None or an int >= 1"):
+        SqpSettings(reduced_order=0, qp_form="condensed")
+    with pytest.raises(ValueError, match="SqpSettings.reduced_order: give it or jacobian_lags"):
+        SqpSettings(reduced_order=4, jacobian_lags=2, qp_form="condensed")
     with pytest.raises(ValueError, match="'exact' needs qp_form='banded'"):
         SqpSettings(curvature="exact", qp_form="condensed")
 

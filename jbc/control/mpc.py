@@ -111,7 +111,7 @@ class MpcController:
         if not self.config.guarded:  # written as before the support guard existed, so that those runs resume
             config = re.sub(r", support_min=[^,)]*, support_rho=[^,)]*", "", config)
         # the default QP form: written as before it existed, so that those runs resume
-        settings = repr(settings).replace(", qp_form='banded', jacobian_lags=None", "")
+        settings = repr(settings).replace(", qp_form='banded', jacobian_lags=None, reduced_order=None", "")
         text = f"{self.horizon}|{self.n_past}|{config}|{settings}|{self.settings.backend!r}"
         return (self.predictor, self.fallback), text
 

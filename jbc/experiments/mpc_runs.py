@@ -32,14 +32,17 @@ def run_label(model_path, backoff_k: float, support_min: float = 0.0) -> str:
 
 def mpc_controller(model_path, *, backoff_k: float = 0.0, support_min: float = 0.0, horizon: int = 96,
                    max_iter: int = 12, curvature: str = "bfgs", rho: float = 100.0,
-                   qp_form: str = "auto", jacobian_lags: int | None | str = "auto") -> tuple[str, MpcController]:
+                   qp_form: str = "auto", jacobian_lags: int | None | str = "auto",
+                   reduced_order: int | None | str = "auto") -> tuple[str, MpcController]:
     """``(run label, controller)`` of the MPC with the model in ``model_path``.
 
     ``qp_form``: the SQP's QP (`jbc.solvers.sqp.SqpSettings.qp_form`); ``"auto"`` takes the faster one
     measured for the architecture: banded for LSS-NL (8 states), condensed for ENC-DEC (an LSTM state of
-    2 x 64 or more, BENCHMARKS.md). ``jacobian_lags`` (condensed only, `SqpSettings.jacobian_lags`):
-    ``"auto"`` is 32 blocks for ENC-DEC, where 12-QP solves of two instances ended within 0.4 % of the
-    whole Jacobian's objective in half the time (16 blocks: 4-5 % worse), ``None`` otherwise.
+    2 x 64 or more, BENCHMARKS.md). ``reduced_order`` (condensed only, `SqpSettings.reduced_order`):
+    ``"auto"`` is 16 states for ENC-DEC, whose QPs solved 7x faster than with the Jacobian truncated at
+    32 blocks of lag (BENCHMARKS.md), ``None`` otherwise. ``jacobian_lags`` (condensed only,
+    `SqpSettings.jacobian_lags`, the alternative to ``reduced_order``): ``"auto"`` is ``None``; given (``None``
+    included: the whole Jacobian), ``reduced_order`` ``"auto"`` is ``None``.
 
     Raises:
       ValueError: an unreadable or foreign model file, or a bad setting (named).
@@ -50,16 +53,19 @@ def mpc_controller(model_path, *, backoff_k: float = 0.0, support_min: float = 0
         model = model.astype(jnp.float64)  # the SQP works in float64; the model was trained in float32
         n_past = max(n_past, int(model.n_past))
         qp_form = "condensed" if qp_form == "auto" else qp_form
-        jacobian_lags = 32 if jacobian_lags == "auto" and qp_form == "condensed" else jacobian_lags
+        reduced_order = 16 if reduced_order == "auto" and qp_form == "condensed" and jacobian_lags == "auto" \
+            else reduced_order
     qp_form = "banded" if qp_form == "auto" else qp_form
     jacobian_lags = None if jacobian_lags == "auto" else jacobian_lags
+    reduced_order = None if reduced_order == "auto" else reduced_order
     stem = Path(model_path).stem
     config = MpcConfig(rho=float(rho), backoff_k=float(backoff_k), support_min=float(support_min))
     options = [f"back-off {backoff_k:g} K"] * bool(backoff_k) + [f"support {support_min:g}"] * bool(support_min)
     name = f"MPC {stem}" + (f" ({', '.join(options)})" if options else "")
     controller = MpcController(model, horizon=horizon, n_past=n_past, config=config,
                                settings=SqpSettings(max_iter=max_iter, curvature=curvature, qp_form=qp_form,
-                                                    jacobian_lags=jacobian_lags), name=name)
+                                                    jacobian_lags=jacobian_lags, reduced_order=reduced_order),
+                               name=name)
     return run_label(model_path, backoff_k, support_min), controller
 
 

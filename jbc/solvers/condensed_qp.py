@@ -32,6 +32,24 @@ an approximate Jacobian, whose QP rows are banded. The SQP judges every step
 on the exact merit, so the approximation changes its steps, not what it
 accepts. On an ENC-DEC instance the entries beyond 32 blocks (8 h) were below
 2e-3 of the largest, and a QP with ``lags=32`` solved 2.2x faster.
+
+``order`` writes the output rows through a reduced linear recursion instead
+(`jbc.solvers.reduction.ReducedLinearization`, balanced truncation):
+``order`` more variables ``ξ_k`` per block, rows ``ξ_0 = 0``,
+``ξ_{k+1} - A_k ξ_k - B_k u_k = -B_k ū_k`` and
+``o_k - Cr_k ξ_k - D_k u_k = ō_k - D_k ū_k``, so every row couples a block with the
+one before, as in the banded form, with ``order`` states instead of the
+predictor's ``n``.
+
+With either approximation `build` takes a ``correction`` ``(G - G̃)' w [H, 9]``
+(the dropped part of the Jacobian times the output multipliers ``w`` of the
+last QP; `CondensedLayout.correction` for lags) added to the controls' linear
+term, as in adjoint-based SQP with inexact Jacobians: where the multipliers
+settle, the QP's stationarity is the whole Jacobian's. It is no guarantee on
+this nonsmooth merit: an active comfort row is a kink that a misplaced
+Jacobian row moves, and the trust region can stall short of the exact
+solution (`tests/test_sqp.py` measures it on a small model). On ENC-DEC
+instances it changed 12- and 30-QP objectives by -1 to +1 %, mostly down.
 """
 
 from __future__ import annotations
@@ -53,12 +71,17 @@ class CondensedLayout:
     Attributes:
       H: horizon. n_r: support slacks per block (1 where guarded, else 0). n_vars, n_rows: QP size.
       lags: the Jacobian blocks kept below the diagonal (``None``: all; module docstring).
+      order: the reduced recursion's states (``None``: none; module docstring); exclusive with ``lags``.
     """
 
-    def __init__(self, H: int, *, tank_margin: float | None, n_r: int = 0, lags: int | None = None):
-        self.H, self.tank_margin, self.n_r, self.lags = int(H), tank_margin, int(n_r), lags
+    def __init__(self, H: int, *, tank_margin: float | None, n_r: int = 0, lags: int | None = None,
+                 order: int | None = None):
+        if lags is not None and order is not None:
+            raise ValueError("CondensedLayout: lags and order are two ways to sparsify the output rows: give one")
+        self.H, self.tank_margin, self.n_r, self.lags, self.order = int(H), tank_margin, int(n_r), lags, order
         H, n_r = self.H, self.n_r
-        nb = N_U + 1 + N_Y + n_r + N_Y + 1 + n_r
+        n_xi = 0 if order is None else int(order)
+        nb = N_U + 1 + N_Y + n_r + N_Y + 1 + n_r + n_xi
         o = np.arange(H)[:, None] * nb
         self.iu = o + np.arange(N_U)                           # [H, 9]
         self.it = o[:, 0] + N_U                                 # [H]
@@ -68,13 +91,15 @@ class CondensedLayout:
         self.iy = o + base + np.arange(N_Y)                    # [H, 8]
         self.iz = o[:, 0] + base + N_Y                          # [H]
         self.ivr = o + base + N_Y + 1 + np.arange(n_r)         # [H, n_r]: the support itself
+        self.ixi = o + base + N_Y + 1 + n_r + np.arange(n_xi)  # [H, order]: the reduced state ξ_k
         self.n_vars = H * nb
         n_tank = 0 if tank_margin is None else len(TANK_INDICES)
-        sizes = {"out": (N_Y + 1 + n_r) * H, "epi": 2 * H, "comf": 2 * N_Y * H, "supp": n_r * H,
+        sizes = {"state": n_xi * H, "out": (N_Y + 1 + n_r) * H, "epi": 2 * H, "comf": 2 * N_Y * H, "supp": n_r * H,
                  "snn": (N_Y + n_r) * H, "tank": n_tank * H, "box": 2 * N_U * H}
         self.rows, r = row_groups(sizes)
         self.n_rows = r
-        self.cones = (Cone("zero", sizes["out"]), Cone("nonneg", r - sizes["out"]))
+        n_eq = sizes["state"] + sizes["out"]
+        self.cones = (Cone("zero", n_eq), Cone("nonneg", r - n_eq))
         # the (k, j) pairs with j <= k (within ``lags`` of k): block k's outputs in block j's controls
         self._K, self._J = np.tril_indices(H)
         if lags is not None:
@@ -96,8 +121,17 @@ class CondensedLayout:
             cols.append(c.ravel())
 
         out = self._row("out", (H, N_Y + 1 + n_r))
-        add(out, np.concatenate([self.iy, self.iz[:, None], self.ivr], axis=1))  # + (y_k, z_k, r_k)
-        add(out[K][:, :, None], self.iu[J][:, None, :])                           # - G[k, :, j] u_j
+        if self.order is None:
+            add(out, np.concatenate([self.iy, self.iz[:, None], self.ivr], axis=1))  # + (y_k, z_k, r_k)
+            add(out[K][:, :, None], self.iu[J][:, None, :])                           # - G[k, :, j] u_j
+        else:
+            state = self._row("state", (H, self.order))
+            add(state, self.ixi)                                                      # + ξ_k
+            add(state[1:, :, None], self.ixi[:-1, None, :])                           # - A_{k-1} ξ_{k-1}
+            add(state[1:, :, None], self.iu[:-1, None, :])                            # - B_{k-1} u_{k-1}
+            add(out, np.concatenate([self.iy, self.iz[:, None], self.ivr], axis=1))  # + (y_k, z_k, r_k)
+            add(out[:, :, None], self.ixi[:, None, :])                                # - Cr_k ξ_k
+            add(out[:, :, None], self.iu[:, None, :])                                 # - D_k u_k
         epi = self._row("epi", (H, 2))
         add(epi, self.iz[:, None])                                  # ± z_k
         add(epi, self.it[:, None])                                  # - t_k
@@ -119,47 +153,74 @@ class CondensedLayout:
         self._P_take = (np.arange(H)[:, None] * N_U * N_U + a * N_U + b).ravel()
         self._P_csc, self._P_perm = _pattern(self.iu[:, a].ravel(), self.iu[:, b].ravel(), (self.n_vars, self.n_vars))
 
-    def build(self, hl, u_bar, curvature, *, p_other, p_pv, rho, band, radius, support=(0.0, 0.0)) -> QP:
-        """The QP at ``ū [H, 9]`` for `jbc.solvers.linearize.HorizonLinearization` ``hl`` (NumPy arrays).
+    def build(self, hl, u_bar, curvature, *, p_other, p_pv, rho, band, radius, support=(0.0, 0.0),
+              correction=None) -> QP:
+        """The QP at ``ū [H, 9]`` for ``hl`` (NumPy arrays): a `jbc.solvers.linearize.HorizonLinearization`,
+        or with ``order`` a `jbc.solvers.reduction.ReducedLinearization`.
 
         Args:
           curvature: ``B [H, 9, 9]`` (symmetric PSD) in ``u_k``.
           p_other, p_pv, rho, band, radius, support: as `jbc.solvers.banded_qp.BandedLayout.build`.
+          correction: ``[H, 9]`` added to the controls' linear term (`correction`; ``None``: none).
         """
         H, K, J, n_r = self.H, self._K, self._J, self.n_r
-        G = np.concatenate([hl.gy, hl.gz, hl.gr], axis=1)              # [H, 8 + 1 + n_r, H, 9]
-        v = np.concatenate([hl.y, hl.z, hl.r], axis=1)                 # [H, 8 + 1 + n_r]
         ones = np.ones
-        Gp = G[K, :, J]                                                # [pairs, 8 + 1 + n_r, 9]
-        vals = [ones((N_Y + 1 + n_r) * H), -Gp.ravel()]
+        if self.order is None:
+            G = np.concatenate([hl.gy, hl.gz, hl.gr], axis=1)          # [H, 8 + 1 + n_r, H, 9]
+            v = np.concatenate([hl.y, hl.z, hl.r], axis=1)             # [H, 8 + 1 + n_r]
+            Gp = G[K, :, J]                                            # [pairs, 8 + 1 + n_r, 9]
+            vals = [ones((N_Y + 1 + n_r) * H), -Gp.ravel()]
+            Gu = np.zeros_like(v)
+            np.add.at(Gu, K, np.einsum("pim,pm->pi", Gp, u_bar[J]))
+            b_state = np.zeros(0)
+        else:
+            v = hl.o
+            vals = [ones(self.order * H), -hl.a[:-1].ravel(), -hl.b[:-1].ravel(),
+                    ones((N_Y + 1 + n_r) * H), -hl.c.ravel(), -hl.d.ravel()]
+            Gu = np.einsum("kpm,km->kp", hl.d, u_bar)
+            b_state = np.concatenate([np.zeros((1, self.order)), -np.einsum("kam,km->ka", hl.b[:-1], u_bar[:-1])])
         vals += [np.tile([1.0, -1.0], H), -ones(2 * H)]
         vals += [np.tile(np.repeat([-1.0, 1.0], N_Y), H), -ones(2 * N_Y * H)]
         vals += [-ones(n_r * H), -ones(n_r * H), -ones((N_Y + n_r) * H)] + control_values(self)
         A = self._A_csc.copy()
         A.data = np.concatenate(vals)[self._A_perm]
-        Gu = np.zeros_like(v)
-        np.add.at(Gu, K, np.einsum("pim,pm->pi", Gp, u_bar[J]))
-        b_out = v - Gu                                                 # the outputs at ū less G ū
+        b_out = v - Gu                                                 # the outputs at ū less their part in ū
         c = p_other - p_pv
         low, high = band
         r_min, rho_r = support
-        b = [b_out.ravel(), np.stack([-c, c], axis=1).ravel(),
+        b = [b_state.ravel(), b_out.ravel(), np.stack([-c, c], axis=1).ravel(),
              np.stack([np.full((H, N_Y), -low), np.full((H, N_Y), high)], axis=1).ravel(),
              np.full(n_r * H, -r_min), np.zeros((N_Y + n_r) * H)] + control_rhs(self, u_bar, radius)
         v_bar = np.zeros(self.n_vars)
         v_bar[self.iu] = u_bar
         P, q = objective(self, curvature, rho, rho_r, v_bar)
+        if correction is not None:
+            q[self.iu] += correction
         return QP(P, q, A, np.concatenate(b), self.cones)
+
+    def correction(self, hl, w_y, w_z, w_r) -> np.ndarray | None:
+        """``[H, 9]``: the gradient in the controls of ``w_y . y + w_z . z + w_r . r`` through the Jacobian blocks
+        that ``lags`` drops (module docstring); ``None`` where none is dropped. (With ``order`` the SQP
+        forms it as `jbc.solvers.reduction.output_vjp` less `jbc.solvers.reduction.reduced_adjoint`.)"""
+        if self.order is not None or self.lags is None or self.lags >= self.H - 1:
+            return None
+        k, j = np.arange(self.H)[:, None], np.arange(self.H)[None, :]
+        dropped = (k - j > self.lags).astype(float)                   # [H, H]: block k's outputs, block j's controls
+        w = np.concatenate([w_y, w_z, w_r], axis=1)                    # [H, 8 + 1 + n_r]
+        G = np.concatenate([hl.gy, hl.gz, hl.gr], axis=1)              # [H, 8 + 1 + n_r, H, 9]
+        return np.einsum("ki,kijm,kj->jm", w, G, dropped)
 
     def controls(self, x: np.ndarray) -> np.ndarray:
         """The controls ``[H, 9]`` of a QP solution vector."""
         return x[self.iu]
 
-    def model_value(self, x: np.ndarray, u_bar, curvature, rho, rho_r: float = 0.0) -> float:
-        """``sum t + rho sum s + rho_r sum σ + 1/2 sum_k d_k' B_k d_k`` at solution ``x`` (the merit's model)."""
+    def model_value(self, x: np.ndarray, u_bar, curvature, rho, rho_r: float = 0.0, correction=None) -> float:
+        """``sum t + rho sum s + rho_r sum σ + 1/2 sum_k d_k' B_k d_k (+ correction . d)`` at solution ``x`` (the
+        merit's model)."""
         d = x[self.iu] - u_bar
         quad = 0.5 * float(np.einsum("ki,kij,kj->", d, curvature, d))
-        return float(np.sum(x[self.it]) + rho * np.sum(x[self.is_]) + rho_r * np.sum(x[self.ir]) + quad)
+        lin = 0.0 if correction is None else float(np.sum(correction * d))
+        return float(np.sum(x[self.it]) + rho * np.sum(x[self.is_]) + rho_r * np.sum(x[self.ir]) + quad + lin)
 
     def weights(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Lagrangian weights ``(w_y [H, 8], w_z [H, 1], w_r [H, n_r])`` from the QP's duals ``z``: the

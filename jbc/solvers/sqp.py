@@ -7,7 +7,9 @@ builds the banded QP (`jbc.solvers.banded_qp`: states as variables,
 with a `jbc.solvers.qp.QPBackend` (Clarabel by default). For a predictor
 with a large state (ENC-DEC) ``SqpSettings.qp_form="condensed"`` takes the
 whole-horizon Jacobians instead (`jbc.solvers.linearize.horizon_linearize`,
-`jbc.solvers.condensed_qp`), in the same loop. The step is
+`jbc.solvers.condensed_qp`), in the same loop, or with ``reduced_order`` a
+balanced reduction of the recursion's linearisation (`jbc.solvers.reduction`),
+whose QP rows are banded again. The step is
 judged on the exact L1 merit, which is the problem's objective itself
 (`jbc.solvers.mpc_problem.evaluate`: the hard constraints are linear and
 every iterate meets them): accepted when the actual reduction is at least
@@ -48,6 +50,7 @@ from jbc.solvers.condensed_qp import CondensedLayout, reduced_gradients
 from jbc.solvers.linearize import horizon_linearize, linearize, rollout, step_hessians
 from jbc.solvers.mpc_problem import MpcProblem, evaluate_outputs
 from jbc.solvers.qp import QPBackend
+from jbc.solvers.reduction import output_vjp, reduced_adjoint, reduced_linearize
 from jbc.status import Status
 
 __all__ = ["CURVATURES", "QP_FORMS", "SqpSettings", "SqpSolution", "default_backend", "default_controls", "solve"]
@@ -77,6 +80,11 @@ class SqpSettings:
       jacobian_lags: condensed form only: keep the Jacobian of each block's outputs in the controls
         of the last ``jacobian_lags`` blocks before it and itself, an approximation that makes the
         QP banded (``None``: the whole Jacobian).
+      reduced_order: condensed form only, instead of ``jacobian_lags``: write the outputs through a
+        balanced reduction of the predictor's linearised recursion with this many states
+        (`jbc.solvers.reduction`; ``None``: the whole Jacobian). Both approximations carry the
+        correction that keeps the SQP's fixed points those of the exact problem
+        (`jbc.solvers.condensed_qp`).
       backend: the QP solver (default: a new `default_backend(qp_form)`; pass one to reuse its set-up
         between calls).
     """
@@ -92,6 +100,7 @@ class SqpSettings:
     bfgs_init: float = 0.1
     qp_form: str = "banded"
     jacobian_lags: int | None = None
+    reduced_order: int | None = None
     backend: QPBackend | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
@@ -107,6 +116,15 @@ class SqpSettings:
         if lags is not None and self.qp_form != "condensed":
             raise ValueError("SqpSettings.jacobian_lags: only the condensed form truncates its Jacobians "
                              "(qp_form='condensed')")
+        order = self.reduced_order
+        if order is not None and (isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 1):
+            raise ValueError(f"SqpSettings.reduced_order: expected None or an int >= 1, got {order!r}")
+        if order is not None and self.qp_form != "condensed":
+            raise ValueError("SqpSettings.reduced_order: only the condensed form reduces its Jacobians "
+                             "(qp_form='condensed')")
+        if order is not None and lags is not None:
+            raise ValueError("SqpSettings.reduced_order: give it or jacobian_lags, not both (two ways to "
+                             "sparsify the condensed QP)")
         if self.qp_form == "condensed" and self.curvature == "exact":
             raise ValueError("SqpSettings.curvature: 'exact' needs qp_form='banded' (its per-block Hessians are in "
                              "the states too); the condensed form takes 'bfgs' or 'none'")
@@ -245,8 +263,18 @@ def _layout(horizon: int, n: int, margin, n_r: int = 0) -> BandedLayout:
 
 
 @functools.lru_cache(maxsize=16)
-def _condensed_layout(horizon: int, margin, n_r: int = 0, lags: int | None = None) -> CondensedLayout:
-    return CondensedLayout(horizon, tank_margin=margin, n_r=n_r, lags=lags)
+def _condensed_layout(horizon: int, margin, n_r: int = 0, lags: int | None = None,
+                      order: int | None = None) -> CondensedLayout:
+    return CondensedLayout(horizon, tank_margin=margin, n_r=n_r, lags=lags, order=order)
+
+
+@functools.partial(jax.jit, static_argnums=(2,))
+def _reduced_linearize(problem, u_c, order):
+    return reduced_linearize(problem, u_c, order)[0]
+
+
+_output_vjp = jax.jit(output_vjp)
+_reduced_adjoint = jax.jit(reduced_adjoint)
 
 
 def _initial_weights(problem: MpcProblem, ev, n: int):
@@ -332,6 +360,8 @@ def solve(problem: MpcProblem, u0=None, *, settings: SqpSettings = SqpSettings()
         if ratio >= settings.eta:
             form.accept(sol.z, u, u_new, ro_new)
             u, ev, merit = u_new, ev_new, float(ev_new.objective)
+        else:
+            form.reject(sol.z, u)
         merits.append(merit)
         if ratio < 0.25:
             radius = 0.5 * min(radius, max(step, settings.radius_min))
@@ -377,6 +407,9 @@ class _BandedForm:
         cfg = self.problem.config
         return self.layout.model_value(x, self.x_bar, u, self.B, cfg.rho, self.scale, cfg.support_rho)
 
+    def reject(self, z, u) -> None:
+        """Nothing changes for a rejected step (the next QP differs in its trust radius only)."""
+
     def accept(self, z, u_old, u, ro) -> None:
         """Relinearise at the accepted ``u`` (rollout ``ro``) and update the curvature with the QP's duals ``z``."""
         problem, settings, timed, n = self.problem, self.settings, self.timed, self.n
@@ -395,37 +428,70 @@ class _BandedForm:
 
 
 class _CondensedForm:
-    """The condensed QP (`jbc.solvers.condensed_qp`): whole-horizon Jacobians, damped BFGS on each block's
-    controls with the reduced gradients of the Lagrangian."""
+    """The condensed QP (`jbc.solvers.condensed_qp`): whole-horizon Jacobians (or a reduced recursion),
+    damped BFGS on each block's controls with the reduced gradients of the Lagrangian, and, where
+    ``jacobian_lags`` or ``reduced_order`` approximates the Jacobians, the correction with the last
+    multipliers that keeps the exact problem's fixed points."""
 
     def __init__(self, problem, settings, timed, u, ro, ev):
         self.problem, self.settings, self.timed = problem, settings, timed
         H, cfg = problem.horizon, problem.config
+        order = settings.reduced_order
+        if order is not None:  # at most the state size: the reduction keeps no more (reduction.reduced_linearize)
+            order = min(order, int(ro.x.shape[-1]))
+        self.order = order
         self.layout = _condensed_layout(H, cfg.admissible.tank_hp_margin_k, int(ro.r.shape[-1]),
-                                        settings.jacobian_lags)
+                                        settings.jacobian_lags, order)
         self.hl = self._linearize(u)
+        self.correction = self._correction(u, _initial_weights(problem, ev, 0)[1:])
         bfgs = settings.curvature == "bfgs"
         self.B = np.broadcast_to((settings.bfgs_init if bfgs else 0.0) * np.eye(9), (H, 9, 9)).copy()
 
     def _linearize(self, u):
+        if self.order is not None:
+            return jax.tree_util.tree_map(np.asarray, self.timed("derivatives", _reduced_linearize, self.problem,
+                                                                 jnp.asarray(u), self.order))
         return jax.tree_util.tree_map(np.asarray, self.timed("derivatives", _horizon_linearize, self.problem,
                                                              jnp.asarray(u)))
+
+    def _gradient(self, u, w) -> np.ndarray:
+        """``J(u)' w [H, 9]``, exact, for the weights ``w = (w_y, w_z, w_r)``."""
+        if self.order is None:
+            return reduced_gradients(self.hl, *w)
+        return np.asarray(self.timed("derivatives", _output_vjp, self.problem, jnp.asarray(u),
+                                     jnp.asarray(np.concatenate(w, axis=1))))
+
+    def _correction(self, u, w):
+        if self.order is None:
+            return self.layout.correction(self.hl, *w)
+        w_all = jnp.asarray(np.concatenate(w, axis=1))
+        return self._gradient(u, w) - np.asarray(self.timed("derivatives", _reduced_adjoint, self.hl, w_all))
 
     def qp(self, u, radius):
         cfg = self.problem.config
         return self.layout.build(self.hl, u, self.B, p_other=np.asarray(self.problem.p_other),
                                  p_pv=np.asarray(self.problem.p_pv), rho=cfg.rho, band=cfg.band, radius=radius,
-                                 support=(cfg.support_min, cfg.support_rho))
+                                 support=(cfg.support_min, cfg.support_rho), correction=self.correction)
 
     def model_value(self, x, u) -> float:
         cfg = self.problem.config
-        return self.layout.model_value(x, u, self.B, cfg.rho, cfg.support_rho)
+        return self.layout.model_value(x, u, self.B, cfg.rho, cfg.support_rho, self.correction)
+
+    def reject(self, z, u) -> None:
+        """The correction at the same point with the rejected QP's multipliers: as the radius shrinks they tend
+        to the merit's subgradient at ``u``, where the corrected model is first-order exact."""
+        self.correction = self._correction(u, self.layout.weights(z))
 
     def accept(self, z, u_old, u, ro) -> None:
         w = self.layout.weights(z)
-        hl_old, self.hl = self.hl, self._linearize(u)
+        if self.settings.curvature == "bfgs" and self.order is not None:
+            g_old = self._gradient(u_old, w)
+        elif self.settings.curvature == "bfgs":
+            g_old = reduced_gradients(self.hl, *w)
+        self.hl = self._linearize(u)
+        self.correction = self._correction(u, w)
         if self.settings.curvature == "bfgs":
-            self.B = _bfgs_update(self.B, u - u_old, reduced_gradients(self.hl, *w) - reduced_gradients(hl_old, *w))
+            self.B = _bfgs_update(self.B, u - u_old, self._gradient(u, w) - g_old)
 
 
 def _solution(problem, u, ev, status, message, iterations, times, merits, radii, ratios, qp_iters) -> SqpSolution:

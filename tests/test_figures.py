@@ -14,6 +14,7 @@ import pytest
 
 from jbc.control.runner import ClosedLoopResult
 from jbc.eval.figures import channel_label, plot_closed_loop, plot_controller_comparison
+from jbc.eval.forecast import ForecastErrors, plot_error_distributions
 from jbc.eval.kpi import COMFORT_BAND_C, control_kpis, control_kpis_from_arrays
 from jbc.eval.plant_comparison import plot_comparison
 from jbc.experiments import closed_loops
@@ -204,3 +205,17 @@ def test_energy_book_table_lists_every_term_for_both_plants():
     assert "rb20: JAX / E+" in table and "1.00 / 1.50" in table  # q_hp
     # a plant that lacks a term shows NaN, not a number
     assert "nan / " in format_energy_book({"x": (ref, b)})
+
+
+def test_error_distributions_show_one_colour_and_legend_entry_per_model_family(tmp_path):
+    rng = np.random.default_rng(0)
+
+    def errors(scale):
+        return {"one day": ForecastErrors(0.0, 0.0, 0.0, 0.0, rng.normal(0, scale, 800), rng.normal(0, scale, 100))}
+
+    results = {f"lssnl{i}": errors(0.5) for i in (1, 2, 3)} | {f"enc_dec{i}": errors(0.3) for i in (1, 2)}
+    fig = plot_error_distributions(results, tmp_path / "errors.png", title="test")
+    assert (tmp_path / "errors.png").stat().st_size > 0
+    assert legend_texts(fig) == ["lssnl (3)", "enc_dec (2)"] * 2
+    colours = {tuple(p.get_edgecolor()) for p in fig.axes[0].patches}
+    assert len(colours) == 2

@@ -123,23 +123,32 @@ def format_forecast_table(results: dict, window: str, *, title: str | None = Non
     return format_table(header, rows, digits=[0, 2, 2, 3, 2], title=title)
 
 
-def plot_error_distributions(results: dict, path, *, window: str = "one day", title: str = "") -> None:
-    """Histograms of temperature errors (and power errors) per model for one window length."""
-    from jbc.eval.figures import pyplot
+def plot_error_distributions(results: dict, path, *, window: str = "one day", title: str = ""):
+    """Histograms of temperature errors (and power errors) per model for one window length, one colour per
+    model family (the name less its trailing number: ``lssnl3`` and ``lssnl5`` share one)."""
+    from jbc.eval.figures import _family, pyplot
 
     plt = pyplot()
 
+    families = list(dict.fromkeys(_family(name) for name in results))
+    colours = {f: f"C{i}" for i, f in enumerate(families)}
+    counts = {f: sum(_family(n) == f for n in results) for f in families}
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    labelled = set()
     for name, r in results.items():
-        e = r[window]
-        ax[0].hist(e.t_errors, bins=np.linspace(-4, 4, 161), histtype="step", density=True, label=name)
-        ax[1].hist(e.p_errors, bins=np.linspace(-15, 15, 121), histtype="step", density=True, label=name)
+        e, family = r[window], _family(name)
+        label = None if family in labelled else (f"{family} ({counts[family]})" if counts[family] > 1 else name)
+        labelled.add(family)
+        style = dict(histtype="step", density=True, color=colours[family], alpha=0.8, label=label)
+        ax[0].hist(e.t_errors, bins=np.linspace(-4, 4, 161), **style)
+        ax[1].hist(e.p_errors, bins=np.linspace(-15, 15, 121), **style)
     ax[0].set_xlabel(f"zone temperature error, {window} ahead (K)")
     ax[1].set_xlabel(f"p_th error, {window} ahead (kW)")
     for a in ax:
         a.set_ylabel("density")
-        a.legend(fontsize=7)
+        a.legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(Path(path), dpi=110)
     plt.close(fig)
+    return fig

@@ -265,6 +265,19 @@ def test_the_reduced_recursion_at_full_order_is_exact_and_its_adjoints_are_the_j
     assert errors[4] < 1e-9 * top and errors[2] > 1e-4 * top  # exact at full order, approximate below
 
 
+def test_the_reduction_under_vmap_is_a_loop_and_under_jit_the_eager_result(problem, controls):
+    u2 = jnp.stack([controls, jnp.asarray(default_controls(H))])
+    reduce = jax.jit(lambda u: reduced_linearize(problem, u, 3)[0])
+    batched = jax.jit(jax.vmap(lambda u: reduced_linearize(problem, u, 3)[0]))(u2)
+    for i in range(2):
+        one = reduce(u2[i])
+        for a, b in zip(jax.tree_util.tree_leaves(batched), jax.tree_util.tree_leaves(one)):
+            assert_allclose(a[i], b, rtol=1e-9, atol=1e-12)
+    eager = reduced_linearize(problem, controls, 3)[0]
+    for a, b in zip(jax.tree_util.tree_leaves(eager), jax.tree_util.tree_leaves(reduce(controls))):
+        assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+
+
 def test_the_condensed_sqp_follows_the_banded_one(problem):
     """Without curvature both forms solve the same LP in the same trust region: the same iterates, to the
     QP solver's tolerance. With BFGS their curvatures differ (per block in (x, u), or in u only)."""

@@ -240,7 +240,7 @@ def test_jbc_mpc_builds_the_enc_dec_controller_with_condensed_qps(tmp_path, mode
 
 
 def test_the_balanced_reduction_of_the_decoder_is_exact_at_its_state_size(model):
-    """The decoder's state (2 x 8) reduced to 16 states keeps its whole-horizon Jacobian (rounding only);
+    """The decoder's state (2 x 8) reduced to 16 states keeps its whole-horizon Jacobian (to 1e-7);
     its Hankel singular values fall fast, so 4 states keep it within 1e-3 of its largest entry."""
     from jbc.solvers.linearize import Linearization, chain, horizon_linearize
     from jbc.solvers.reduction import reduced_linearize
@@ -257,4 +257,6 @@ def test_the_balanced_reduction_of_the_decoder_is_exact_at_its_state_size(model)
                             red.d[:, 8:9], None, red.c[:, 9:], red.d[:, 9:])
         errors[order] = np.abs(np.concatenate(jax.jit(chain)(lin), axis=1) - J).max() / np.abs(J).max()
         assert np.all(np.diff(np.asarray(red.hsv)[1:], axis=1) <= 0)  # sorted, largest first
-    assert errors[16] < 1e-9 and 1e-9 < errors[4] < 1e-3, errors
+    # 1e-7: the reduction's eigendecompositions of Gram matrices square their condition, so the weakest
+    # modes (kept at full order) come back to about sqrt(eps) of the strongest
+    assert errors[16] < 1e-7 and 1e-7 < errors[4] < 1e-3, errors

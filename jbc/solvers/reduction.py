@@ -10,15 +10,20 @@ truncation of this time-varying system over the horizon:
 - square roots of the reachability and observability Gramians,
   ``L_{k+1} L_{k+1}' ≈ F_k L_k L_k' F_k' + G_k G_k'`` (``L_0 = 0``) and
   ``R_k R_k' ≈ F_k' R_{k+1} R_{k+1}' F_k + C_k' C_k`` (``R_H = 0``), each kept at
-  ``rank`` columns by an SVD per block (a low-rank square-root recursion);
+  ``rank`` columns per block (a low-rank square-root recursion), from the
+  eigendecomposition of its small Gram matrix;
 - per block, ``R_k' L_k = U Σ V'``, ``T_k = L_k V_r Σ_r^{-1/2}``,
-  ``S_k = Σ_r^{-1/2} U_r' R_k'`` (``S_k T_k = I``), and
+  ``S_k = Σ_r^{-1/2} U_r' R_k'`` (``S_k T_k = I``; ``V`` and ``Σ`` from the
+  eigendecomposition of ``M' M``, ``M = R_k' L_k``), and
   ``A_k = S_{k+1} F_k T_k``, ``B_k = S_{k+1} G_k``, ``Cr_k = C_k T_k``.
 
 ``F_k`` is never formed: its products are JVPs and VJPs of the predictor's
 step (``rank + 9`` tangents forward, ``rank + p`` cotangents backward per
 block), so the cost grows with the state size ``n`` only through those
-products and SVDs of ``n x (rank + 9)`` matrices. The Hankel singular values
+products. Eigendecompositions of Gram matrices instead of SVDs halve the cost on
+a CPU (small SVDs are slow there); they square the conditioning, so modes
+weaker than about ``1e-8`` of the strongest come back inexact, far below any
+kept at the orders used. The Hankel singular values
 ``Σ`` of an ENC-DEC fall fast: on a small trained instance, order 16 kept
 the whole-horizon Jacobian within 2e-3 of its largest entry (1.1), order 24
 within 5e-4.
@@ -37,8 +42,9 @@ from jbc.solvers.mpc_problem import MpcProblem
 
 __all__ = ["ReducedLinearization", "output_vjp", "reduced_adjoint", "reduced_linearize"]
 
-#: Hankel singular values below this fraction of a block's largest are dropped (their directions set to 0).
-_HSV_FLOOR = 1e-10
+#: Hankel singular values below this fraction of a block's largest are dropped (their directions set to 0):
+#: above the noise of ``sqrt(eigh(M' M))``, about ``1e-8`` of the largest in float64.
+_HSV_FLOOR = 1e-7
 
 
 class ReducedLinearization(Struct):
@@ -68,9 +74,11 @@ def _block_outputs(step):
 
 
 def _truncate(M, rank):
-    """The first ``rank`` columns of ``U Σ`` of ``M``'s SVD: a square root of ``M M'`` at rank ``rank``."""
-    U, s, _ = jnp.linalg.svd(M, full_matrices=False)
-    return U[:, :rank] * s[:rank]
+    """A square root of ``M M'`` at rank ``rank``: ``M V`` over the leading eigenvectors ``V`` of ``M' M``
+    (``= U Σ`` of the SVD's leading part; one small ``eigh`` is several times cheaper than the SVD of
+    ``M [n, k]`` on a CPU, and only directions far below the kept ones lose precision)."""
+    _, V = jnp.linalg.eigh(M.T @ M)
+    return M @ V[:, ::-1][:, :rank]
 
 
 def reduced_linearize(problem: MpcProblem, u_c: jax.Array, order: int, rank: int | None = None):
@@ -110,12 +118,14 @@ def reduced_linearize(problem: MpcProblem, u_c: jax.Array, order: int, rank: int
     _, Rs = jax.lax.scan(backward, jnp.zeros((n, rank), dtype), (ro.x, u_c, u_nc), reverse=True)
 
     def balance(L, R):
-        U, s, Vt = jnp.linalg.svd(R.T @ L)
-        s = s[:order]
+        M = R.T @ L                                                # [rank, rank]: SVD M = U Σ V'
+        lam, V = jnp.linalg.eigh(M.T @ M)                          # Σ², V (ascending)
+        V = V[:, ::-1][:, :order]
+        s = jnp.sqrt(jnp.maximum(lam[::-1][:order], 0.0))
         keep = s > _HSV_FLOOR * s[0]
         inv = jnp.where(keep, 1.0 / jnp.sqrt(jnp.where(keep, s, 1.0)), 0.0)
-        W = Vt[:order].T * inv                                     # [rank, r]: T = L W
-        S = (U[:, :order] * inv).T @ R.T                           # [r, n]
+        W = V * inv                                                # [rank, r]: T = L W = L V Σ^-1/2
+        S = (W * jnp.where(keep, 1.0 / jnp.where(keep, s, 1.0), 0.0)).T @ M.T @ R.T  # Σ^-1/2 U' R', U = M V Σ^-1
         return W, S, jnp.where(keep, s, 0.0)
 
     W, S, hsv = jax.vmap(balance)(Ls, Rs)

@@ -39,7 +39,7 @@ def mpc_controller(model_path, *, backoff_k: float = 0.0, support_min: float = 0
     ``qp_form``: the SQP's QP (`jbc.solvers.sqp.SqpSettings.qp_form`); ``"auto"`` takes the faster one
     measured for the architecture: banded for LSS-NL (8 states), condensed for ENC-DEC (an LSTM state of
     2 x 64 or more, BENCHMARKS.md). ``reduced_order`` (condensed only, `SqpSettings.reduced_order`):
-    ``"auto"`` is 16 states for ENC-DEC, whose QPs solved 7x faster than with the Jacobian truncated at
+    ``"auto"`` is 16 states for ENC-DEC, whose QPs solved 9x faster than with the Jacobian truncated at
     32 blocks of lag (BENCHMARKS.md), ``None`` otherwise. ``jacobian_lags`` (condensed only,
     `SqpSettings.jacobian_lags`, the alternative to ``reduced_order``): ``"auto"`` is ``None``; given (``None``
     included: the whole Jacobian), ``reduced_order`` ``"auto"`` is ``None``.

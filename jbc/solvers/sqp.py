@@ -82,9 +82,8 @@ class SqpSettings:
         QP banded (``None``: the whole Jacobian).
       reduced_order: condensed form only, instead of ``jacobian_lags``: write the outputs through a
         balanced reduction of the predictor's linearised recursion with this many states
-        (`jbc.solvers.reduction`; ``None``: the whole Jacobian). Both approximations carry the
-        correction that keeps the SQP's fixed points those of the exact problem
-        (`jbc.solvers.condensed_qp`).
+        (`jbc.solvers.reduction`; ``None``: the whole Jacobian). Both approximations carry a
+        correction of the approximated part with the last QP's multipliers (`jbc.solvers.condensed_qp`).
       backend: the QP solver (default: a new `default_backend(qp_form)`; pass one to reuse its set-up
         between calls).
     """
@@ -430,8 +429,8 @@ class _BandedForm:
 class _CondensedForm:
     """The condensed QP (`jbc.solvers.condensed_qp`): whole-horizon Jacobians (or a reduced recursion),
     damped BFGS on each block's controls with the reduced gradients of the Lagrangian, and, where
-    ``jacobian_lags`` or ``reduced_order`` approximates the Jacobians, the correction with the last
-    multipliers that keeps the exact problem's fixed points."""
+    ``jacobian_lags`` or ``reduced_order`` approximates the Jacobians, the correction of the approximated
+    part with the last QP's multipliers."""
 
     def __init__(self, problem, settings, timed, u, ro, ev):
         self.problem, self.settings, self.timed = problem, settings, timed
@@ -461,11 +460,13 @@ class _CondensedForm:
         return np.asarray(self.timed("derivatives", _output_vjp, self.problem, jnp.asarray(u),
                                      jnp.asarray(np.concatenate(w, axis=1))))
 
-    def _correction(self, u, w):
+    def _correction(self, u, w, gradient=None):
+        """``(J - J̃)' w`` at ``u`` (``gradient``: ``J(u)' w`` where already known)."""
         if self.order is None:
             return self.layout.correction(self.hl, *w)
         w_all = jnp.asarray(np.concatenate(w, axis=1))
-        return self._gradient(u, w) - np.asarray(self.timed("derivatives", _reduced_adjoint, self.hl, w_all))
+        gradient = self._gradient(u, w) if gradient is None else gradient
+        return gradient - np.asarray(self.timed("derivatives", _reduced_adjoint, self.hl, w_all))
 
     def qp(self, u, radius):
         cfg = self.problem.config
@@ -478,8 +479,8 @@ class _CondensedForm:
         return self.layout.model_value(x, u, self.B, cfg.rho, cfg.support_rho, self.correction)
 
     def reject(self, z, u) -> None:
-        """The correction at the same point with the rejected QP's multipliers: as the radius shrinks they tend
-        to the merit's subgradient at ``u``, where the corrected model is first-order exact."""
+        """The correction at the same point with the rejected QP's multipliers (as the radius shrinks, those of
+        the merit's linearisation at ``u`` itself)."""
         self.correction = self._correction(u, self.layout.weights(z))
 
     def accept(self, z, u_old, u, ro) -> None:
@@ -489,9 +490,10 @@ class _CondensedForm:
         elif self.settings.curvature == "bfgs":
             g_old = reduced_gradients(self.hl, *w)
         self.hl = self._linearize(u)
-        self.correction = self._correction(u, w)
+        g_new = self._gradient(u, w) if self.settings.curvature == "bfgs" else None
+        self.correction = self._correction(u, w, g_new if self.order is not None else None)
         if self.settings.curvature == "bfgs":
-            self.B = _bfgs_update(self.B, u - u_old, self._gradient(u, w) - g_old)
+            self.B = _bfgs_update(self.B, u - u_old, g_new - g_old)
 
 
 def _solution(problem, u, ev, status, message, iterations, times, merits, radii, ratios, qp_iters) -> SqpSolution:

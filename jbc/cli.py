@@ -108,24 +108,17 @@ def _number_at_least(minimum: float, what: str):
     return parse
 
 
-def _lags(text: str):
-    if text in ("auto", "all"):
-        return None if text == "all" else text
-    try:
-        return _integer(text, "blocks", minimum=0)
-    except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(f"expected a whole number of blocks >= 0, 'all' or 'auto', got {text}") \
-            from None
-
-
-def _order(text: str):
-    if text in ("auto", "none"):
-        return None if text == "none" else text
-    try:
-        return _integer(text, "states", minimum=1)
-    except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(f"expected a whole number of states >= 1, 'none' or 'auto', got {text}") \
-            from None
+def _count_or_words(unit: str, minimum: int, none_word: str):
+    """A parser of a whole number of ``unit`` >= ``minimum``, ``none_word`` (None) or ``"auto"``."""
+    def parse(text: str):
+        if text in ("auto", none_word):
+            return None if text == none_word else text
+        try:
+            return _integer(text, unit, minimum=minimum)
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(f"expected a whole number of {unit} >= {minimum}, '{none_word}' or "
+                                             f"'auto', got {text}") from None
+    return parse
 
 
 def _out_folder(text: str) -> Path:
@@ -317,12 +310,12 @@ def _cmd_train(args) -> int:
                                    seed=args.seed, n_past=args.n_past, settings=settings, plant=plant,
                                    weather=weather, progress=not args.quiet)
     t = done.trained
-    speed = f"{t.windows_per_s:.0f} windows/s, " if t.windows_per_s == t.windows_per_s else ""  # nan: none timed
+    speed = f"{t.windows_per_s:.0f} windows/s, " if math.isfinite(t.windows_per_s) else ""  # nan: none timed
     print(f"ENC-DEC ({args.config}) x{args.instances}: {t.iterations} iterations ({t.stopped}), {speed}"
           f"{t.wall_s:.0f} s in this run")
-    for path, best, val in zip(done.paths, t.best_iteration,
-                               [float(v) for v in (t.history["val_loss"].min(axis=0) if len(t.history["iteration"])
-                                                   else [float("nan")] * len(done.paths))]):
+    validated = len(t.history["iteration"]) > 0
+    for i, (path, best) in enumerate(zip(done.paths, t.best_iteration)):
+        val = float(t.history["val_loss"][:, i].min()) if validated else float("nan")
         print(f"  {path}: best validation loss {val:.4f} at iteration {best}")
     print(f"figure: {done.figure}\ndata set: {done.dataset}")
     return 0
@@ -426,10 +419,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--qp-form", choices=("auto", "banded", "condensed"), default="auto",
                    help="the SQP's QPs: the model's states as variables (banded) or whole-horizon Jacobians "
                         "(condensed); auto (default): banded for LSS-NL, condensed for ENC-DEC")
-    p.add_argument("--jacobian-lags", type=_lags, default="auto",
+    p.add_argument("--jacobian-lags", type=_count_or_words("blocks", 0, "all"), default="auto",
                    help="condensed QPs: keep each block's Jacobian in the controls of the last N blocks only "
                         "(banded rows, an approximation); 'all' (auto, the default) for the whole Jacobian")
-    p.add_argument("--reduced-order", type=_order, default="auto",
+    p.add_argument("--reduced-order", type=_count_or_words("states", 1, "none"), default="auto",
                    help="condensed QPs: write the outputs through a balanced reduction of the model's linearised "
                         "recursion with N states (banded rows, an approximation); 'none' for the whole Jacobian; "
                         "auto (default): 16 for ENC-DEC unless --jacobian-lags is given")

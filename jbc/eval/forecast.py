@@ -14,6 +14,7 @@ makes both of its errors NaN: a broken model is never scored as perfect.
 
 from __future__ import annotations
 
+import collections
 import functools
 from dataclasses import dataclass
 from pathlib import Path
@@ -130,9 +131,8 @@ def plot_error_distributions(results: dict, path, *, window: str = "one day", ti
 
     plt = pyplot()
 
-    families = list(dict.fromkeys(_family(name) for name in results))
-    colours = {f: f"C{i}" for i, f in enumerate(families)}
-    counts = {f: sum(_family(n) == f for n in results) for f in families}
+    counts = collections.Counter(_family(name) for name in results)   # in first-seen order
+    colours = {f: f"C{i}" for i, f in enumerate(counts)}
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     labelled = set()
     for name, r in results.items():

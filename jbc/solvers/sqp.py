@@ -109,19 +109,17 @@ class SqpSettings:
             raise ValueError(f"SqpSettings.curvature: expected one of {CURVATURES}, got {self.curvature!r}")
         if self.qp_form not in QP_FORMS:
             raise ValueError(f"SqpSettings.qp_form: expected one of {QP_FORMS}, got {self.qp_form!r}")
-        lags = self.jacobian_lags
-        if lags is not None and (isinstance(lags, bool) or not isinstance(lags, (int, np.integer)) or lags < 0):
-            raise ValueError(f"SqpSettings.jacobian_lags: expected None or an int >= 0, got {lags!r}")
-        if lags is not None and self.qp_form != "condensed":
-            raise ValueError("SqpSettings.jacobian_lags: only the condensed form truncates its Jacobians "
-                             "(qp_form='condensed')")
-        order = self.reduced_order
-        if order is not None and (isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 1):
-            raise ValueError(f"SqpSettings.reduced_order: expected None or an int >= 1, got {order!r}")
-        if order is not None and self.qp_form != "condensed":
-            raise ValueError("SqpSettings.reduced_order: only the condensed form reduces its Jacobians "
-                             "(qp_form='condensed')")
-        if order is not None and lags is not None:
+        # the condensed form's two ways to sparsify its Jacobians: (field, least value, what it does)
+        for name, low, verb in (("jacobian_lags", 0, "truncates"), ("reduced_order", 1, "reduces")):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise ValueError(f"SqpSettings.{name}: expected None or an int >= {low}, got {v!r}")
+            if self.qp_form != "condensed":
+                raise ValueError(f"SqpSettings.{name}: only the condensed form {verb} its Jacobians "
+                                 "(qp_form='condensed')")
+        if self.reduced_order is not None and self.jacobian_lags is not None:
             raise ValueError("SqpSettings.reduced_order: give it or jacobian_lags, not both (two ways to "
                              "sparsify the condensed QP)")
         if self.qp_form == "condensed" and self.curvature == "exact":

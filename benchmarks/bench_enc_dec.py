@@ -27,8 +27,10 @@ Sections (each prints a Markdown table; medians of ``--repeats`` after a compili
   The banded form is not run for the paper's size: its QPs would carry
   96 x 1024 state variables and about 1e8 nonzeros.
 - ``step``: a day (``--step-blocks``) of closed loop (`jbc.control.mpc.MpcController`, warm started) on
-  the JAX plant from 02-11 after 96 rule-based blocks (the controller's past), with ``--model`` (or an
-  untrained small model) as ``jbc mpc`` builds it: median and 95th percentile step time.
+  the JAX plant from 02-11 after 96 rule-based blocks (the controller's past), per size of ``--configs``:
+  the small one from ``--model`` (or untrained), the paper's untrained (its SQP ends after few QPs, so
+  its time is mostly derivatives); the controller as ``jbc mpc`` builds it: median and 95th percentile
+  step time.
 """
 
 from __future__ import annotations
@@ -223,16 +225,25 @@ def qp_forms(configs, model_path, repeats, forms) -> None:
                   flush=True)
 
 
-def step_times(model_path, n_blocks: int = 96) -> None:
+def step_times(configs, model_path, n_blocks: int = 96) -> None:
+    """The closed-loop step of ``jbc mpc``'s controller: the small size from ``model_path`` (untrained when
+    None), the paper's untrained (its SQP ends after few QPs: the time is that of its derivatives)."""
+    from jbc.models import enc_dec as ed
+
+    for name in configs:
+        path = model_path if name == "small" else None
+        if path is None:
+            path = Path(f"bench_enc_dec_untrained_{name}.h5")
+            ed.save_enc_dec(_model(name, jnp.float32), path)
+        _step_time(path, n_blocks)
+
+
+def _step_time(model_path, n_blocks: int) -> None:
     from jbc.control import run_closed_loop
     from jbc.experiments.mpc_runs import mpc_controller
-    from jbc.models import enc_dec as ed
     from jbc.sims.plant import JaxPlant
     from jbc.sims.weather import synthetic_weather
 
-    if model_path is None:
-        model_path = Path("bench_enc_dec_untrained.h5")
-        ed.save_enc_dec(_model("small", jnp.float32), model_path)
     _, controller = mpc_controller(model_path)
     weather = synthetic_weather("barcelona", seed=1, years=1)
     res = run_closed_loop(controller, JaxPlant(), weather, start="02-11", n_blocks=n_blocks, warmup_blocks=96,
@@ -269,7 +280,7 @@ def main(argv=None) -> int:
     if "qp" in sections:
         qp_forms(configs, args.model, args.repeats, args.qp_forms.split(","))
     if "step" in sections:
-        step_times(args.model, args.step_blocks)
+        step_times(configs, args.model, args.step_blocks)
     return 0
 
 

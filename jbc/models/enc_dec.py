@@ -228,13 +228,19 @@ def decode_step(model: EncDec, state: EncDecState, u_s: jax.Array) -> tuple[EncD
 
 
 def decode(model: EncDec, state: EncDecState, u_s: jax.Array) -> jax.Array:
-    """Standardised ``(y, z) [H, 9]`` over standardised inputs ``u_s [H, 12]`` from ``state``."""
-    def body(s, u):
-        s, out = decode_step(model, s, u)
-        return s, out
+    """Standardised ``(y, z) [H, 9]`` over standardised inputs ``u_s [H, 12]`` from ``state``.
 
-    _, out = jax.lax.scan(body, state, u_s)
-    return out
+    The same as `decode_step` in a loop; the head reads the decoder's ``H`` outputs at once after the
+    recursion (a few large matrix products instead of ``H`` small ones)."""
+    _, cell, head = _modules(model.config)
+    p = model.params["decoder"]
+
+    def body(carry, u):
+        carry, h = cell.apply({"params": p}, carry, u)
+        return carry, h
+
+    _, h = jax.lax.scan(body, (state.c, state.h), u_s)
+    return head.apply({"params": model.params["head"]}, h)
 
 
 # ---------------------------------------------------------------------------

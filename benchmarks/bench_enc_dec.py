@@ -43,6 +43,7 @@ import platform
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -230,12 +231,13 @@ def step_times(configs, model_path, n_blocks: int = 96) -> None:
     None), the paper's untrained (its SQP ends after few QPs: the time is that of its derivatives)."""
     from jbc.models import enc_dec as ed
 
-    for name in configs:
-        path = model_path if name == "small" else None
-        if path is None:
-            path = Path(f"bench_enc_dec_untrained_{name}.h5")
-            ed.save_enc_dec(_model(name, jnp.float32), path)
-        _step_time(path, n_blocks)
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in configs:
+            path = model_path if name == "small" else None
+            if path is None:
+                path = Path(tmp) / f"untrained_{name}.h5"
+                ed.save_enc_dec(_model(name, jnp.float32), path)
+            _step_time(path, n_blocks)
 
 
 def _step_time(model_path, n_blocks: int) -> None:

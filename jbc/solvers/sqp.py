@@ -489,7 +489,7 @@ class _CondensedForm:
             g_old = reduced_gradients(self.hl, *w)
         self.hl = self._linearize(u)
         g_new = self._gradient(u, w) if self.settings.curvature == "bfgs" else None
-        self.correction = self._correction(u, w, g_new if self.order is not None else None)
+        self.correction = self._correction(u, w, g_new)
         if self.settings.curvature == "bfgs":
             self.B = _bfgs_update(self.B, u - u_old, g_new - g_old)
 

@@ -220,18 +220,30 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_mpc(args) -> int:
-    from jbc.experiments.mpc_runs import mpc_controller
+    from jbc.experiments.mpc_runs import mpc_controller, oracle_controller
     from jbc.experiments.closed_loops import run_controllers
 
-    if not args.model.is_file():
-        raise ValueError(f"--model: no such file {args.model}")
+    oracle = str(args.model) == "oracle" and not args.model.is_file()
+    if oracle and args.plant != "jax":
+        raise ValueError("--model oracle: the oracle is the JAX plant itself; it controls --plant jax only")
+    if oracle and (args.support_min or args.jacobian_lags != "auto" or args.reduced_order != "auto"):
+        raise ValueError("--model oracle: --support-min, --jacobian-lags and --reduced-order do not apply to it")
+    if not oracle and not args.model.is_file():
+        raise ValueError(f"--model: no such file {args.model} (a model file, or 'oracle')")
     with contextlib.ExitStack() as stack:
         plant = _plant(args, stack)
         weather, label = _simulation_weather(args)
-        name, controller = mpc_controller(args.model, backoff_k=args.backoff, support_min=args.support_min,
-                                          horizon=args.horizon,
-                                          max_iter=args.max_iter, curvature=args.curvature, qp_form=args.qp_form,
-                                          jacobian_lags=args.jacobian_lags, reduced_order=args.reduced_order)
+        if oracle:
+            name, controller = oracle_controller(plant, weather, start=args.start, days=args.days,
+                                                 warmup_days=args.warmup_days, backoff_k=args.backoff,
+                                                 horizon=args.horizon, max_iter=args.max_iter,
+                                                 curvature=args.curvature,
+                                                 qp_form="banded" if args.qp_form == "auto" else args.qp_form)
+        else:
+            name, controller = mpc_controller(args.model, backoff_k=args.backoff, support_min=args.support_min,
+                                              horizon=args.horizon, max_iter=args.max_iter,
+                                              curvature=args.curvature, qp_form=args.qp_form,
+                                              jacobian_lags=args.jacobian_lags, reduced_order=args.reduced_order)
         runs = run_controllers({name: controller}, plant, weather, start=args.start, days=args.days,
                                warmup_days=args.warmup_days, out=args.out, weather_label=label,
                                progress=not args.quiet)
@@ -406,7 +418,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "Clarabel QPs) with perfect forecasts; writes the trajectory with each step's solver "
                         "records (HDF5), a figure and the KPI table to --out. Resumes from its checkpoint.")
     p.add_argument("--model", type=Path, required=True,
-                   help="a model file: LSS-NL (jbc identify) or ENC-DEC (jbc train)")
+                   help="a model file: LSS-NL (jbc identify) or ENC-DEC (jbc train); or 'oracle': the JAX plant "
+                        "itself with relaxed switching, its state known (the bound for every learned model)")
     p.add_argument("--backoff", type=_number_at_least(0.0, "back-off in K"), default=0.0,
                    help="comfort back-off, K: the optimiser sees [19 + K, 24 - K] (default 0, as the paper)")
     p.add_argument("--support-min", type=_number_at_least(0.0, "kernel density"), default=0.0,

@@ -5,7 +5,9 @@ At each block the controller
 1. appends the plant's last block (``u``, ``y``, ``p_th``: the model's
    channels, `jbc.models.protocol.MODEL_CHANNELS`) to the observed past it
    keeps in its state, and estimates the predictor's state from the last
-   ``n_past`` blocks (`Predictor.init_state`);
+   ``n_past`` blocks (`Predictor.init_state`); a predictor that reads the
+   plant's own state instead (the oracle, `jbc.models.oracle.Oracle`, with
+   an ``observe(plant_state, t_s)`` method) takes it from the observation;
 2. builds the step's `jbc.solvers.MpcProblem` from the perfect forecasts
    (weather, PV, non-thermal loads) and solves it with the SQP
    (`jbc.solvers.sqp.solve`), warm-started from its previous plan shifted
@@ -15,9 +17,10 @@ At each block the controller
    action, and records `Status.FALLBACK` with the solver's own status.
    Until ``n_past`` blocks are observed it applies the fallback too.
 
-Each step records the predicted objective, the predicted ``p_th`` and grid
-exchange of the applied block (`jbc.control.protocol.StepInfo`), beside
-what the plant then did. The controller's state is a pytree of arrays, so
+Each step records the predicted objective and, of the applied block, the
+predicted ``p_th``, ``p_el``, grid exchange, zone temperatures and the
+model's support (`jbc.control.protocol.StepInfo`), beside what the plant
+then did (`jbc.eval.diagnostics` compares them). The controller's state is a pytree of arrays, so
 the closed-loop runner checkpoints and resumes it.
 """
 
@@ -34,7 +37,7 @@ import numpy as np
 from jbc import signals
 from jbc.control.protocol import Forecast, Observation, Status, StepInfo
 from jbc.control.rule_based import RuleBased, rule_based
-from jbc.models.protocol import MODEL_CHANNELS, RecurrentPredictor
+from jbc.models.protocol import MODEL_CHANNELS, RecurrentPredictor, SupportedPredictor
 from jbc.pytree import Struct
 from jbc.solvers.mpc_problem import MpcConfig, MpcProblem
 from jbc.solvers.sqp import SqpSettings, default_backend, default_controls, solve
@@ -61,6 +64,11 @@ class MpcState(Struct):
 @jax.jit
 def _init_state(predictor, past):
     return predictor.init_state(past)
+
+
+@jax.jit
+def _block_support(predictor, u, y):
+    return predictor.support(u, y)
 
 
 class MpcController:
@@ -95,6 +103,8 @@ class MpcController:
         if not isinstance(settings, SqpSettings):
             raise ValueError(f"MpcController: settings: expected an SqpSettings, got {type(settings).__name__}")
         self.predictor = predictor
+        #: the predictor reads the plant's state from each observation (the oracle) instead of estimating it
+        self.observes_plant = callable(getattr(predictor, "observe", None))
         self.horizon, self.n_past = int(horizon), int(n_past)
         self.config = config
         if settings.backend is None:
@@ -125,6 +135,13 @@ class MpcController:
         u_nc = jnp.stack([forecast[c] for c in signals.DISTURBANCES], axis=-1)
         return MpcProblem(self.predictor, state, u_nc, forecast["p_other"], forecast["p_pv"], self.config)
 
+    def _support(self, problem: MpcProblem, sol) -> jax.Array:
+        """The predictor's support of the applied block (-1 for a predictor without one)."""
+        if not isinstance(self.predictor, SupportedPredictor):
+            return jnp.asarray(-1.0)
+        u = jnp.concatenate([jnp.asarray(sol.u_c[0]), jnp.asarray(problem.disturbances[0])])
+        return _block_support(self.predictor, u, jnp.asarray(sol.y[0]))
+
     def act(self, state: MpcState, observation: Observation, forecast: Forecast):
         tic = time.perf_counter()
         row = jnp.asarray(observation.values)[np.array([observation.channels.index(c) for c in MODEL_CHANNELS])]
@@ -138,7 +155,10 @@ class MpcController:
                             solve_time_s=jnp.asarray(time.perf_counter() - tic))
             return u, MpcState(past, n_seen, state.plan, state.has_plan), info
         try:
-            x0 = _init_state(self.predictor, past)
+            if self.observes_plant:
+                x0 = self.predictor.observe(observation.state, observation.t_s)
+            else:
+                x0 = _init_state(self.predictor, past)
             problem = self.problem(x0, forecast)
             sol = solve(problem, np.asarray(shifted) if bool(state.has_plan) else None, settings=self.settings)
             solver_status, ok = sol.status, sol.status.ok
@@ -148,7 +168,9 @@ class MpcController:
             plan = jnp.asarray(sol.u_c, state.plan.dtype)
             info = StepInfo(status=jnp.asarray(Status.OK, jnp.int32), iterations=jnp.asarray(sol.iterations, jnp.int32),
                             objective=jnp.asarray(sol.objective), solver_status=jnp.asarray(sol.status, jnp.int32),
-                            predicted_p_th=jnp.asarray(sol.z[0, 0]), predicted_p_grid=jnp.asarray(sol.p_grid[0]))
+                            predicted_p_th=jnp.asarray(sol.z[0, 0]), predicted_p_grid=jnp.asarray(sol.p_grid[0]),
+                            predicted_p_el=jnp.asarray(sol.z[0, 0] + forecast["p_other"][0]),
+                            predicted_t_zone=jnp.asarray(sol.y[0]), support=self._support(problem, sol))
             new = MpcState(past, n_seen, plan, jnp.asarray(True))
             u = plan[0]
         else:

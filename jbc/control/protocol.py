@@ -23,7 +23,10 @@ from typing import Any, Protocol, runtime_checkable
 import jax
 import jax.numpy as jnp
 from jbc.pytree import Struct
+from jbc.signals import OUTPUTS
 from jbc.status import Status
+
+N_ZONES = len(OUTPUTS)
 
 
 class StepInfo(Struct):
@@ -39,6 +42,10 @@ class StepInfo(Struct):
       predicted_p_th: the thermal power the controller predicted for this block (kW; 0 if none).
       predicted_p_grid: the grid exchange ``p_el - p_pv`` it predicted for this block (kW; 0 if none),
         to compare with what the plant then did.
+      predicted_p_el: the building's electric power ``p_th + p_other`` it predicted for this block (kW; 0 if none).
+      predicted_t_zone: the zone temperatures ``[8]`` it predicted at this block's end (degC; 0 if none).
+      support: its model's support of this block's inputs and predicted outputs
+        (`jbc.models.protocol.SupportedPredictor`: LSS-NL's kernel density, >= 0; -1 where the model has none).
     """
 
     status: jax.Array = field(default_factory=lambda: jnp.asarray(Status.OK, jnp.int32))
@@ -48,9 +55,20 @@ class StepInfo(Struct):
     solver_status: jax.Array = field(default_factory=lambda: jnp.asarray(Status.OK, jnp.int32))
     predicted_p_th: jax.Array = field(default_factory=lambda: jnp.asarray(0.0))
     predicted_p_grid: jax.Array = field(default_factory=lambda: jnp.asarray(0.0))
+    predicted_p_el: jax.Array = field(default_factory=lambda: jnp.asarray(0.0))
+    predicted_t_zone: jax.Array = field(default_factory=lambda: jnp.zeros(N_ZONES))
+    support: jax.Array = field(default_factory=lambda: jnp.asarray(-1.0))
 
 
-INFO_CHANNELS = tuple(f.name for f in dataclasses.fields(StepInfo))
+#: the per-step records' columns: each `StepInfo` field, ``predicted_t_zone`` as ``predicted_t_zone_1..8``
+INFO_CHANNELS = tuple(name for f in dataclasses.fields(StepInfo)
+                      for name in ([f"{f.name}_{i + 1}" for i in range(N_ZONES)] if f.name == "predicted_t_zone"
+                                   else [f.name]))
+
+
+def info_row(info: StepInfo, dtype) -> jax.Array:
+    """``info`` as one row ``[len(INFO_CHANNELS)]`` of ``dtype`` (pure JAX)."""
+    return jnp.concatenate([jnp.ravel(jnp.asarray(getattr(info, f.name), dtype)) for f in dataclasses.fields(info)])
 
 
 class Observation(Struct):
@@ -60,11 +78,16 @@ class Observation(Struct):
       values: the block's values (end-of-block temperatures, block-mean powers).
       channels: their names (static), the plant's channel order.
       t_s: UTC POSIX time of the block end (float64 where x64 is on).
+      state: the plant's own state at the block end where the plant keeps it
+        as a pytree (`jbc.sims.plant.PlantState` of the JAX plant), else
+        ``None``. Only a controller that knows the plant (the oracle MPC,
+        `jbc.models.oracle`) reads it; a real building has none.
     """
 
     values: jax.Array
     channels: tuple[str, ...] = field(metadata=dict(static=True))
     t_s: jax.Array = field(default_factory=lambda: jnp.asarray(0.0))
+    state: Any = None
 
     def __getitem__(self, name: str) -> jax.Array:
         return self.values[..., self.channels.index(name)]

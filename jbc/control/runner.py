@@ -47,7 +47,7 @@ from jbc._hdf5 import atomic_write, open_checked, read_array, write_array
 from jbc._progress import Progress
 from jbc._validation import check_int
 from jbc.constraints import COMFORT_BAND_C, SAFE_ACTION, AdmissibleSet, band_violation
-from jbc.control.protocol import INFO_CHANNELS, Controller, Forecast, Observation, Status, StepInfo
+from jbc.control.protocol import INFO_CHANNELS, Controller, Forecast, Observation, Status, StepInfo, info_row
 from jbc.signals import CONTROLS, OUTPUTS, Trajectory
 from jbc.sims.interface import CONTROL_STEP_S, FORECAST_CHANNELS, Episode, Plant
 from jbc.sims.plant import PLANT_CHANNELS, PLANT_UNITS
@@ -55,11 +55,13 @@ from jbc.sims.plant.jax_plant import as_weather
 
 CHECKPOINT_FORMAT = "jbc.closed_loop_checkpoint"
 #: 3: checksummed arrays (jbc._hdf5.write_array); 4: the per-step records solver_status, predicted_p_th and
-#: predicted_p_grid (older checkpoints hold fewer columns and are refused)
-CHECKPOINT_VERSION = 4
+#: predicted_p_grid; 5: predicted_p_el, predicted_t_zone_1..8 and support (older checkpoints hold fewer
+#: columns and are refused)
+CHECKPOINT_VERSION = 5
 RUN_CHANNELS = INFO_CHANNELS + ("projected",)
 RUN_UNITS = {"status": "-", "solve_time_s": "s", "iterations": "-", "objective": "-", "solver_status": "-",
-             "predicted_p_th": "kW", "predicted_p_grid": "kW", "projected": "-"}
+             "predicted_p_th": "kW", "predicted_p_grid": "kW", "predicted_p_el": "kW", "support": "-",
+             "projected": "-"} | {f"predicted_t_zone_{i}": "degC" for i in range(1, 9)}
 
 
 @dataclass(frozen=True)
@@ -100,13 +102,12 @@ def block_step(controller: Controller, plant: Plant, admissible: AdmissibleSet, 
     """
     pstate, cstate, obs_values, t_obs = carry
     fc = Forecast(jax.lax.dynamic_slice_in_dim(forecast, b, controller.horizon, axis=0), FORECAST_CHANNELS)
-    obs = Observation(obs_values, plant.channels, t_obs)
+    obs = Observation(obs_values, plant.channels, t_obs, pstate)
     u, cstate, info = controller.act(cstate, obs, fc)
     u, info = checked_action(u, info, obs_values.dtype, who=type(controller).__name__)  # its name may need values
     u_applied, moved = admissible.project(u)
     pstate, values = plant.advance(inputs, pstate, u_applied, b)
-    row = jnp.stack([jnp.asarray(getattr(info, k), values.dtype) for k in INFO_CHANNELS]
-                    + [moved.astype(values.dtype)])
+    row = jnp.concatenate([info_row(info, values.dtype), moved.astype(values.dtype)[None]])
     return (pstate, cstate, values, t_obs + CONTROL_STEP_S), (values, row)
 
 
@@ -199,7 +200,7 @@ def _save_checkpoint(path: Path, fingerprint: str, next_block: int, carry, rows_
 def _load_checkpoint(path: Path, fingerprint: str, carry_template):
     """``(next_block, carry, values, info, complete)`` of a checkpoint of this run.
 
-    Checked: the format version (4: older ones hold fewer records), the
+    Checked: the format version (5: older ones hold fewer records), the
     run's fingerprint, every array's checksum, the rows against
     ``next_block``, and each carry leaf's shape against ``carry_template``
     and its values finite (NaN only where the template has NaN).
@@ -208,7 +209,7 @@ def _load_checkpoint(path: Path, fingerprint: str, carry_template):
     with open_checked(path, "checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION,
                       "jbc.control.runner.run_closed_loop") as f:
         version = int(f.attrs["format_version"])
-        if version < 4:
+        if version < CHECKPOINT_VERSION:
             raise ValueError(f"{where}: written by an older jbc (format version {version}) with fewer per-step "
                              "records; delete it to start the run again")
         if f.attrs.get("fingerprint") != fingerprint:
@@ -462,7 +463,7 @@ def _python_act(controller, admissible, cstate, obs, forecast):
     if float(info.solve_time_s) == 0.0:
         info = dataclasses.replace(info, solve_time_s=jnp.asarray(time.perf_counter() - tic))
     u_applied, moved = admissible.project(u)
-    row = np.array([float(getattr(info, k)) for k in INFO_CHANNELS] + [float(moved)])
+    row = np.append(np.asarray(info_row(info, jnp.result_type(float))), float(moved))
     return u_applied, cstate_new, row
 
 
@@ -470,7 +471,7 @@ def _python_block(controller, plant, admissible, episode: Episode, carry, b, adv
     """One block with the controller called from Python."""
     pstate, cstate, obs_values, t_obs = carry
     forecast = Forecast(episode.forecast[b:b + int(controller.horizon)], FORECAST_CHANNELS)
-    obs = Observation(jnp.asarray(obs_values), plant.channels, jnp.asarray(t_obs))
+    obs = Observation(jnp.asarray(obs_values), plant.channels, jnp.asarray(t_obs), pstate)
     u_applied, cstate_new, row = _python_act(controller, admissible, cstate, obs, forecast)
     pstate, values = advance(plant, episode.inputs, pstate, u_applied, b)
     return (pstate, cstate_new, values, t_obs + CONTROL_STEP_S), (values, row)

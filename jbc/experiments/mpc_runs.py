@@ -20,12 +20,15 @@ from jbc.signals import DISTURBANCES
 from jbc.solvers.mpc_problem import MpcConfig, MpcProblem
 from jbc.solvers.sqp import SqpSettings
 
-__all__ = ["mpc_controller", "problem_after_rule_based", "run_label"]
+__all__ = ["mpc_controller", "oracle_controller", "problem_after_rule_based", "run_label"]
 
 
 def run_label(model_path, backoff_k: float, support_min: float = 0.0) -> str:
     """The file name of a run: ``mpc_<model stem>``, with ``_backoff<K>`` and ``_support<S>`` where not 0."""
-    stem = Path(model_path).stem
+    return _label(Path(model_path).stem, backoff_k, support_min)
+
+
+def _label(stem: str, backoff_k: float, support_min: float) -> str:
     return (f"mpc_{stem}" + (f"_backoff{backoff_k:g}".replace(".", "_") if backoff_k else "")
             + (f"_support{support_min:g}".replace(".", "_") if support_min else ""))
 
@@ -58,15 +61,46 @@ def mpc_controller(model_path, *, backoff_k: float = 0.0, support_min: float = 0
     qp_form = "banded" if qp_form == "auto" else qp_form
     jacobian_lags = None if jacobian_lags == "auto" else jacobian_lags
     reduced_order = None if reduced_order == "auto" else reduced_order
-    stem = Path(model_path).stem
+    settings = SqpSettings(max_iter=max_iter, curvature=curvature, qp_form=qp_form, jacobian_lags=jacobian_lags,
+                           reduced_order=reduced_order)
+    return _controller(model, Path(model_path).stem, n_past, settings, backoff_k=backoff_k, support_min=support_min,
+                       horizon=horizon, rho=rho)
+
+
+def _controller(model, stem: str, n_past: int, settings: SqpSettings, *, backoff_k: float, support_min: float,
+                horizon: int, rho: float) -> tuple[str, MpcController]:
     config = MpcConfig(rho=float(rho), backoff_k=float(backoff_k), support_min=float(support_min))
     options = [f"back-off {backoff_k:g} K"] * bool(backoff_k) + [f"support {support_min:g}"] * bool(support_min)
     name = f"MPC {stem}" + (f" ({', '.join(options)})" if options else "")
-    controller = MpcController(model, horizon=horizon, n_past=n_past, config=config,
-                               settings=SqpSettings(max_iter=max_iter, curvature=curvature, qp_form=qp_form,
-                                                    jacobian_lags=jacobian_lags, reduced_order=reduced_order),
-                               name=name)
-    return run_label(model_path, backoff_k, support_min), controller
+    controller = MpcController(model, horizon=horizon, n_past=n_past, config=config, settings=settings, name=name)
+    return _label(stem, backoff_k, support_min), controller
+
+
+def oracle_controller(plant, weather, *, start: str = "02-01", days: float = 59.0, warmup_days: float = 7.0,
+                      backoff_k: float = 0.0, horizon: int = 96, max_iter: int = 12, curvature: str = "bfgs",
+                      rho: float = 100.0, qp_form: str = "banded", zone_width_k: float | None = None,
+                      tank_width_k: float | None = None) -> tuple[str, MpcController]:
+    """``(run label, controller)`` of the oracle MPC for the run `run_controllers` makes of these arguments.
+
+    The predictor is the plant itself, relaxed (`jbc.models.oracle`), on the run's own drivers; it reads
+    the plant's state at every block. ``plant`` must be the JAX plant the run uses, ``weather``, ``start``,
+    ``days`` and ``warmup_days`` the run's. Widths default to `jbc.models.oracle`'s.
+    """
+    from jbc.control.runner import start_seconds
+    from jbc.experiments.closed_loops import days_to_blocks
+    from jbc.models import oracle as oracle_module
+    from jbc.sims.interface import CONTROL_STEP_S
+    from jbc.sims.plant.jax_plant import as_weather
+
+    w = as_weather(weather)
+    n_warm = days_to_blocks("warmup_days", warmup_days)
+    t_run = start_seconds(start, w) - n_warm * CONTROL_STEP_S
+    widths = dict(zone_width_k=oracle_module.DEFAULT_ZONE_WIDTH_K if zone_width_k is None else zone_width_k,
+                  tank_width_k=oracle_module.DEFAULT_TANK_WIDTH_K if tank_width_k is None else tank_width_k)
+    model = oracle_module.oracle_for_run(plant, w, t_run, n_warm + days_to_blocks("days", days), horizon=horizon,
+                                         **widths)
+    settings = SqpSettings(max_iter=max_iter, curvature=curvature, qp_form=qp_form)
+    return _controller(model, "oracle", 1, settings, backoff_k=backoff_k, support_min=0.0, horizon=horizon, rho=rho)
 
 
 def problem_after_rule_based(predictor, weather, *, start: str = "02-10", horizon: int = 96, n_past: int = 96,

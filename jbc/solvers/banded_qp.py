@@ -234,11 +234,13 @@ def objective(layout, curvature, rho, rho_r, v_bar) -> tuple[sp.csc_matrix, np.n
 def state_scale(lin) -> np.ndarray:
     """``D [n]``: per state, the largest effect of the controls in one block, ``max_k ||fu_k[i, :]||_inf``.
 
-    Floored at ``1e-9`` of the largest, so states the controls do not move keep a finite scale.
+    Floored at ``1e-9`` of the largest; a state the controls never move (a clock, as the oracle's block
+    index) keeps scale 1: floored, its scaled values (``x / D``) would be so large that the QP's
+    tolerances let its rows drift.
     """
     d = np.max(np.abs(np.asarray(lin.fu)), axis=(0, 2))
     top = float(np.max(d)) if d.size else 1.0
-    return np.maximum(d, 1e-9 * top if top > 0 else 1.0)
+    return np.where(d > 0, np.maximum(d, 1e-9 * top), 1.0)
 
 
 def _scaled(lin, x_bar, curvature, scale):

@@ -91,12 +91,12 @@ def _step(params: PlantParams, op: envelope.EnvelopeOperator, state: PlantState,
     sp_zone = fancoils.zone_setpoints(u_c[0:4])
     sp_tank, sp_hp = u_c[4:8], u_c[8]
 
-    # 1. Low-level controllers (state at the start of the step). Tank switches stay exact even when
-    # relaxed: a 3-minute step moves a node by up to 5 K, so any logistic narrow enough to mean
-    # anything makes the tangent dynamics unstable.
+    # 1. Low-level controllers (state at the start of the step). Tank switches have their own width
+    # (default exact, also when the thermostats are relaxed): a 3-minute step moves a node by up to
+    # 5 K, so a logistic narrow enough to follow the exact switch makes the tangent dynamics unstable.
     fc = fancoils.thermostat(fcp, state.fc_on, state.t_air, sp_zone, w)
     call, coil_req, heater = tanks.flags(tp, state.t_tank, sp_tank, state.tank_call, state.coil_on,
-                                         state.heater_on)
+                                         state.heater_on, params.tank_switch_width_k)
     # 2. Heat pump on the loop. One reduction gives the coil loads (fan coils; tank coils as if
     # the pump ran) and the number of calls; the EMS enables pump and heat pump on any call.
     q_cap, p_full = heatpump.full_load(hp, state.t_loop, state.t_ground)

@@ -322,7 +322,13 @@ class PlantParams(Struct):
         exactly. > 0: each is replaced by its mean duty cycle, a logistic of
         this width (K) around the middle of its band (a proportional
         controller), so zone heat is smooth in the parameters; used by the
-        fit. Tank and element switches are exact in both cases.
+        fit. Tank and element switches are exact unless ``tank_switch_width_k`` says otherwise.
+      tank_switch_width_k: static. 0 (default): the tank calls, coil valves
+        and top elements switch exactly. > 0: each is a logistic of this
+        width (K) around the middle of its band, as the thermostats; the
+        oracle predictor's relaxation (`jbc.models.oracle`). A 3-minute
+        step moves a tank node by up to 5 K, so a width below about 1 K
+        makes the tangent dynamics of long runs blow up.
     """
 
     envelope: EnvelopeParams
@@ -334,11 +340,14 @@ class PlantParams(Struct):
     tanks: TankParams
     pv: _pv.PVSystem
     switch_width_k: float = field(default=0.0, metadata=_STATIC)
+    tank_switch_width_k: float = field(default=0.0, metadata=_STATIC)
 
     def __check_init__(self) -> None:
-        """The static switch width; each part checks its own leaves (`validate` runs them all)."""
-        if not (isinstance(self.switch_width_k, (int, float)) and self.switch_width_k >= 0):
-            raise ValueError(f"PlantParams.switch_width_k: expected a float >= 0, got {self.switch_width_k!r}")
+        """The static switch widths; each part checks its own leaves (`validate` runs them all)."""
+        for name in ("switch_width_k", "tank_switch_width_k"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and v >= 0):
+                raise ValueError(f"PlantParams.{name}: expected a float >= 0, got {v!r}")
 
 
 def _envelope() -> EnvelopeParams:

@@ -208,3 +208,27 @@ def test_cli_mpc_runs_and_refuses_bad_input(tmp_path, capsys):
     (tmp_path / "foreign.h5").write_bytes(b"not hdf5")
     assert main(["mpc", "--model", str(tmp_path / "foreign.h5"), "--out", str(out)]) == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_prediction_diagnostics_of_a_day(day, tmp_path):
+    """Each solved step's applied-block predictions beside the plant, and the plan's realised objective: the
+    same sum of the recorded grid exchange and comfort violation over its horizon, computed by hand here."""
+    from jbc.eval.diagnostics import format_diagnostics, plot_prediction_diagnostics, prediction_diagnostics
+
+    tr = day.trajectory
+    d = prediction_diagnostics(tr, horizon=H, rho=100.0)
+    assert d.step.size == int(np.sum(np.asarray(tr["status"]) == Status.OK)) > 0
+    np.testing.assert_array_equal(d.p_el[1], np.asarray(tr["p_el"])[d.step])
+    k = int(d.step[0])
+    zones = np.asarray(tr.array(tuple(f"t_zone_{i}" for i in range(1, 9))))[k:k + H]
+    by_hand = np.sum(np.abs(np.asarray(tr["p_el"]) - np.asarray(tr["p_pv"]))[k:k + H]) \
+        + 100.0 * np.sum(np.maximum(19.0 - zones, 0) + np.maximum(zones - 24.0, 0))
+    np.testing.assert_allclose(d.objective[1][0], by_hand, rtol=1e-12)
+    assert np.isnan(d.objective[1][-1]) == (d.step[-1] + H > tr.values.shape[0])  # past the record: unknown
+    assert (d.support >= 0).all()  # LSS-NL: its ridge's kernel density
+    assert "p_el bias" in format_diagnostics(d)
+    fig = plot_prediction_diagnostics(d, tmp_path / "p.png", title="a day")
+    assert (tmp_path / "p.png").stat().st_size > 0
+    assert any("supply setpoint" in a.get_ylabel() for a in fig.axes)  # the colour bar
+    with pytest.raises(ValueError, match="missing channels"):
+        prediction_diagnostics(tr.select(("p_el", "p_pv")))

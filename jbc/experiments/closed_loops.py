@@ -22,6 +22,7 @@ from pathlib import Path
 from jbc import calendar
 from jbc.control.protocol import Controller
 from jbc.control.runner import ClosedLoopResult, run_closed_loop
+from jbc.eval.diagnostics import format_diagnostics, plot_prediction_diagnostics, prediction_diagnostics
 from jbc.eval.figures import plot_closed_loop, plot_controller_comparison
 from jbc.eval.kpi import ControlKPIs, control_kpis, format_kpi_table, kpis_as_dict
 from jbc.eval.tables import ADMISSIBLE_COLUMN, admissible_label, with_kpi_legend
@@ -85,7 +86,7 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
     label = weather_label or (Path(weather).name if not hasattr(weather, "location") else "weather")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    kpis, results, extra, sets = {}, {}, {}, {}
+    kpis, results, extra, sets, diagnostics = {}, {}, {}, {}, {}
     for name, controller in controllers.items():
         ckpt = out / f"{name}.checkpoint.h5"
         res = run_closed_loop(controller, plant, weather, start=start, n_blocks=n_blocks, warmup_blocks=warm,
@@ -98,12 +99,20 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
         res.trajectory.to_hdf5(out / f"{name}.h5", attrs={"controller": controller.name, "weather": label,
                                                           "kpis": json.dumps(kpis_as_dict(k)), **plant.metadata()})
         plot_closed_loop(res.trajectory, out / f"{name}.png", title=f"{controller.name} - {plant.name} - {label}")
+        if hasattr(controller, "config") and hasattr(controller, "horizon"):  # an MPC: its predictions, checked
+            d = prediction_diagnostics(res.trajectory, horizon=int(controller.horizon),
+                                       rho=float(controller.config.rho))
+            plot_prediction_diagnostics(d, out / f"{name}_predictions.png",
+                                        title=f"{controller.name} - {plant.name} - {label}")
+            diagnostics[controller.name] = format_diagnostics(d)
         ckpt.unlink(missing_ok=True)
     first = calendar.to_datetime64(float(next(iter(results.values())).trajectory.start_s) - CONTROL_STEP_S,
                                    w.location.utc_offset_h)
     period = f"{label}, {days:g} days from {first} (local standard time)"
     table = with_kpi_legend(format_kpi_table(kpis, extra=extra, title=f"Closed loop on the {plant.name}: {period}"),
                             admissible=sets)
+    for name, text in diagnostics.items():
+        table += f"\n\nPredictions of {name} against the plant (`<run>_predictions.png`):\n{text}"
     (out / "kpis.md").write_text(table + "\n")
     comparison = None
     if len(kpis) > 1:

@@ -330,3 +330,13 @@ def test_import_jbc_is_lazy_and_complete():
     assert jbc.rule_based.__module__ == "jbc.control.rule_based" and jbc.experiments.__name__ == "jbc.experiments"
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         jbc.nope  # noqa: B018
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["mpc", "--model", "oracle", "--plant", "energyplus"], "--model oracle: the oracle is the JAX plant itself"),
+    (["mpc", "--model", "oracle", "--support-min", "5"], "--model oracle: --support-min, --jacobian-lags and"),
+    (["mpc", "--model", "no-such.h5"], "--model: no such file no-such.h5 (a model file, or 'oracle')"),
+])
+def test_mpc_model_oracle_or_a_file(argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert_one_error(argv + ["--out", str(tmp_path / "o")], capsys, "mpc", message)

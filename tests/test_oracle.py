@@ -13,7 +13,7 @@ from jbc.constraints import SAFE_ACTION
 from jbc.control import Status, run_closed_loop
 from jbc.control.runner import start_seconds
 from jbc.experiments.mpc_runs import oracle_controller
-from jbc.models.oracle import Oracle, oracle_for_run
+from jbc.control.oracle import Oracle, oracle_for_run
 from jbc.sims.interface import CONTROL_STEP_S, FORECAST_CHANNELS
 from jbc.sims.plant import JaxPlant, simulate
 from tests.helpers import const_weather

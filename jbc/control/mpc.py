@@ -6,7 +6,7 @@ At each block the controller
    channels, `jbc.models.protocol.MODEL_CHANNELS`) to the observed past it
    keeps in its state, and estimates the predictor's state from the last
    ``n_past`` blocks (`Predictor.init_state`); a predictor that reads the
-   plant's own state instead (the oracle, `jbc.models.oracle.Oracle`, with
+   plant's own state instead (the oracle, `jbc.control.oracle.Oracle`, with
    an ``observe(plant_state, t_s)`` method) takes it from the observation;
 2. builds the step's `jbc.solvers.MpcProblem` from the perfect forecasts
    (weather, PV, non-thermal loads) and solves it with the SQP

@@ -81,7 +81,7 @@ class Observation(Struct):
       state: the plant's own state at the block end where the plant keeps it
         as a pytree (`jbc.sims.plant.PlantState` of the JAX plant), else
         ``None``. Only a controller that knows the plant (the oracle MPC,
-        `jbc.models.oracle`) reads it; a real building has none.
+        `jbc.control.oracle`) reads it; a real building has none.
     """
 
     values: jax.Array

@@ -82,13 +82,13 @@ def oracle_controller(plant, weather, *, start: str = "02-01", days: float = 59.
                       tank_width_k: float | None = None) -> tuple[str, MpcController]:
     """``(run label, controller)`` of the oracle MPC for the run `run_controllers` makes of these arguments.
 
-    The predictor is the plant itself, relaxed (`jbc.models.oracle`), on the run's own drivers; it reads
+    The predictor is the plant itself, relaxed (`jbc.control.oracle`), on the run's own drivers; it reads
     the plant's state at every block. ``plant`` must be the JAX plant the run uses, ``weather``, ``start``,
-    ``days`` and ``warmup_days`` the run's. Widths default to `jbc.models.oracle`'s.
+    ``days`` and ``warmup_days`` the run's. Widths default to `jbc.control.oracle`'s.
     """
     from jbc.control.runner import start_seconds
     from jbc.experiments.closed_loops import days_to_blocks
-    from jbc.models import oracle as oracle_module
+    from jbc.control import oracle as oracle_module
     from jbc.sims.interface import CONTROL_STEP_S
     from jbc.sims.plant.jax_plant import as_weather
 

@@ -326,7 +326,7 @@ class PlantParams(Struct):
       tank_switch_width_k: static. 0 (default): the tank calls, coil valves
         and top elements switch exactly. > 0: each is a logistic of this
         width (K) around the middle of its band, as the thermostats; the
-        oracle predictor's relaxation (`jbc.models.oracle`). A 3-minute
+        oracle predictor's relaxation (`jbc.control.oracle`). A 3-minute
         step moves a tank node by up to 5 K, so a width below about 1 K
         makes the tangent dynamics of long runs blow up.
     """

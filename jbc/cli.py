@@ -237,8 +237,7 @@ def _cmd_mpc(args) -> int:
             name, controller = oracle_controller(plant, weather, start=args.start, days=args.days,
                                                  warmup_days=args.warmup_days, backoff_k=args.backoff,
                                                  horizon=args.horizon, max_iter=args.max_iter,
-                                                 curvature=args.curvature,
-                                                 qp_form="banded" if args.qp_form == "auto" else args.qp_form)
+                                                 curvature=args.curvature, qp_form=args.qp_form)
         else:
             name, controller = mpc_controller(args.model, backoff_k=args.backoff, support_min=args.support_min,
                                               horizon=args.horizon, max_iter=args.max_iter,

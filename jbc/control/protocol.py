@@ -60,10 +60,11 @@ class StepInfo(Struct):
     support: jax.Array = field(default_factory=lambda: jnp.asarray(-1.0))
 
 
-#: the per-step records' columns: each `StepInfo` field, ``predicted_t_zone`` as ``predicted_t_zone_1..8``
+#: the per-step records' columns: each scalar `StepInfo` field by its name, a vector field ``v [n]`` as
+#: ``v_1 .. v_n`` (``predicted_t_zone_1..8``)
 INFO_CHANNELS = tuple(name for f in dataclasses.fields(StepInfo)
-                      for name in ([f"{f.name}_{i + 1}" for i in range(N_ZONES)] if f.name == "predicted_t_zone"
-                                   else [f.name]))
+                      for n in [int(jnp.size(f.default_factory()))]
+                      for name in ([f.name] if n == 1 else [f"{f.name}_{i + 1}" for i in range(n)]))
 
 
 def info_row(info: StepInfo, dtype) -> jax.Array:

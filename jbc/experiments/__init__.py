@@ -32,7 +32,7 @@ from jbc.experiments.identification import (
     identify_lss_nl,
     train_enc_dec_files,
 )
-from jbc.experiments.mpc_runs import mpc_controller, problem_after_rule_based
+from jbc.experiments.mpc_runs import mpc_controller, oracle_controller, problem_after_rule_based
 from jbc.experiments.plant_comparison import CONTROL_SETS, compare_plants, comparison_controls, comparison_period
 
 
@@ -58,6 +58,7 @@ __all__ = [
     "load_dataset",
     "log_multipliers",
     "mpc_controller",
+    "oracle_controller",
     "lssnl_training_set",
     "neural_training_set",
     "problem_after_rule_based",

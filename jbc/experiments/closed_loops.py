@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from jbc import calendar
+from jbc.control.mpc import MpcController
 from jbc.control.protocol import Controller
 from jbc.control.runner import ClosedLoopResult, run_closed_loop
 from jbc.eval.diagnostics import format_diagnostics, plot_prediction_diagnostics, prediction_diagnostics
@@ -99,7 +100,7 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
         res.trajectory.to_hdf5(out / f"{name}.h5", attrs={"controller": controller.name, "weather": label,
                                                           "kpis": json.dumps(kpis_as_dict(k)), **plant.metadata()})
         plot_closed_loop(res.trajectory, out / f"{name}.png", title=f"{controller.name} - {plant.name} - {label}")
-        if hasattr(controller, "config") and hasattr(controller, "horizon"):  # an MPC: its predictions, checked
+        if isinstance(controller, MpcController):  # its predictions beside the plant
             d = prediction_diagnostics(res.trajectory, horizon=int(controller.horizon),
                                        rho=float(controller.config.rho))
             plot_prediction_diagnostics(d, out / f"{name}_predictions.png",

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc.control.mpc import MpcController
+from jbc.control.oracle import DEFAULT_TANK_WIDTH_K, DEFAULT_ZONE_WIDTH_K, oracle_for_run
 from jbc.models.files import load_model
 from jbc.signals import DISTURBANCES
 from jbc.solvers.mpc_problem import MpcConfig, MpcProblem
@@ -78,28 +79,25 @@ def _controller(model, stem: str, n_past: int, settings: SqpSettings, *, backoff
 
 def oracle_controller(plant, weather, *, start: str = "02-01", days: float = 59.0, warmup_days: float = 7.0,
                       backoff_k: float = 0.0, horizon: int = 96, max_iter: int = 12, curvature: str = "bfgs",
-                      rho: float = 100.0, qp_form: str = "banded", zone_width_k: float | None = None,
-                      tank_width_k: float | None = None) -> tuple[str, MpcController]:
+                      rho: float = 100.0, qp_form: str = "auto", zone_width_k: float = DEFAULT_ZONE_WIDTH_K,
+                      tank_width_k: float = DEFAULT_TANK_WIDTH_K) -> tuple[str, MpcController]:
     """``(run label, controller)`` of the oracle MPC for the run `run_controllers` makes of these arguments.
 
     The predictor is the plant itself, relaxed (`jbc.control.oracle`), on the run's own drivers; it reads
     the plant's state at every block. ``plant`` must be the JAX plant the run uses, ``weather``, ``start``,
-    ``days`` and ``warmup_days`` the run's. Widths default to `jbc.control.oracle`'s.
+    ``days`` and ``warmup_days`` the run's. ``qp_form`` ``"auto"`` is banded (the oracle's 35 states).
     """
     from jbc.control.runner import start_seconds
     from jbc.experiments.closed_loops import days_to_blocks
-    from jbc.control import oracle as oracle_module
     from jbc.sims.interface import CONTROL_STEP_S
     from jbc.sims.plant.jax_plant import as_weather
 
     w = as_weather(weather)
     n_warm = days_to_blocks("warmup_days", warmup_days)
     t_run = start_seconds(start, w) - n_warm * CONTROL_STEP_S
-    widths = dict(zone_width_k=oracle_module.DEFAULT_ZONE_WIDTH_K if zone_width_k is None else zone_width_k,
-                  tank_width_k=oracle_module.DEFAULT_TANK_WIDTH_K if tank_width_k is None else tank_width_k)
-    model = oracle_module.oracle_for_run(plant, w, t_run, n_warm + days_to_blocks("days", days), horizon=horizon,
-                                         **widths)
-    settings = SqpSettings(max_iter=max_iter, curvature=curvature, qp_form=qp_form)
+    model = oracle_for_run(plant, w, t_run, n_warm + days_to_blocks("days", days), horizon=horizon,
+                           zone_width_k=zone_width_k, tank_width_k=tank_width_k)
+    settings = SqpSettings(max_iter=max_iter, curvature=curvature, qp_form="banded" if qp_form == "auto" else qp_form)
     return _controller(model, "oracle", 1, settings, backoff_k=backoff_k, support_min=0.0, horizon=horizon, rho=rho)
 
 

@@ -108,7 +108,8 @@ class Oracle(Struct):
             raise ValueError("Oracle.observe: plant_state: expected the JAX plant's PlantState, got None (the "
                              "oracle needs a plant that exposes its state: the JAX plant)")
         dtype = jnp.result_type(plant_state.t_air)
-        block = jnp.round((jnp.asarray(t_s, jnp.float64) - self.t0_s) / CONTROL_STEP_S).astype(dtype)
+        # in float32 a POSIX time is good to 128 s, well inside the half block (450 s) that rounding allows
+        block = jnp.round((jnp.asarray(t_s) - self.t0_s) / CONTROL_STEP_S).astype(dtype)
         return OracleState(plant_state.t_air, plant_state.t_mass, plant_state.t_loop, plant_state.t_tank,
                            plant_state.t_ground, block)
 
@@ -154,4 +155,4 @@ def oracle_for_run(plant: JaxPlant, weather, start_s: float, n_blocks: int, *, h
         tail = d.isel(d.n_steps - SUBSTEPS, d.n_steps)
         d = jax.tree_util.tree_map(lambda a, t: jnp.concatenate([a] + [t] * (need - have)), d, tail)
     params = plant.params.replace(switch_width_k=float(zone_width_k), tank_switch_width_k=float(tank_width_k))
-    return Oracle(params, d, jnp.asarray(float(start_s), jnp.float64), need)
+    return Oracle(params, d, jnp.asarray(float(start_s)), need)

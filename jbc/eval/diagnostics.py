@@ -102,8 +102,9 @@ def format_diagnostics(d: PredictionDiagnostics) -> str:
     """The diagnostics in three Markdown lines."""
     return (f"- applied block, predicted against realised ({d.step.size} solved steps): p_el bias "
             f"{d.p_el_bias:+.2f} kW, MAE {d.p_el_mae:.2f} kW; zone temperature bias {d.t_zone_bias:+.2f} K\n"
-            f"- plan objective over the {d.horizon}-block horizon, predicted / realised: median "
-            f"{d.objective_ratio:.2f}\n"
+            f"- plan objective over the {d.horizon}-block horizon, predicted / realised: "
+            + (f"median {d.objective_ratio:.2f}\n" if np.isfinite(d.objective_ratio)
+               else "none known (no plan's horizon ends inside the run)\n")
             + (f"- support of the applied block: median {np.median(d.support):.3g}, 5th percentile "
                f"{np.percentile(d.support, 5):.3g}" if d.step.size and (d.support >= 0).all()
                else "- support: the model has none"))

@@ -11,8 +11,8 @@ import pytest
 import scipy.optimize
 
 from jbc.constraints import LOWER, UPPER, AdmissibleSet, band_violation
-from jbc.solvers import (MpcConfig, MpcProblem, QPSolution, SqpSettings, chain, default_controls, evaluate,
-                         horizon_jacobian, linearize, rollout, solve)
+from jbc.solvers import (MpcConfig, MpcProblem, QPSolution, SqpSettings, chain, default_backend, default_controls,
+                         evaluate, horizon_jacobian, linearize, rollout, solve)
 from jbc.solvers.banded_qp import state_scale
 from jbc.solvers.condensed_qp import reduced_gradients
 from jbc.solvers.linearize import Linearization, horizon_linearize, step_hessians
@@ -418,6 +418,70 @@ def test_a_failing_qp_is_a_status_never_an_exception(problem):
     later = solve(problem, u0, settings=SqpSettings(backend=_FailingBackend(3)))
     assert later.status == Status.NUMERICAL_ERROR and later.iterations == 3
     assert later.objective < float(evaluate(problem, jnp.asarray(u0)).objective)  # the iterate so far is kept
+
+
+@pytest.fixture(scope="module")
+def wide_margin(model):
+    """A short problem whose tank rule (18 K) leaves the cold start's tanks (40 degC) out of reach."""
+    return synthetic_problem(model, 4, config=MpcConfig(admissible=AdmissibleSet(tank_hp_margin_k=18.0)))
+
+
+@pytest.mark.parametrize("qp_form", ["banded", "condensed"])
+def test_a_wide_tank_margin_is_solved_within_its_own_set(wide_margin, qp_form):
+    """Issue: with an 18 K margin the start was projected below the tank floor (32 degC), the first QP's trust
+    region could not reach the set, and the SQP reported PRIMAL_INFEASIBLE with controls outside it."""
+    admissible = wide_margin.config.admissible
+    start = default_controls(4)
+    start[1] = [30.0, np.nan, 21.0, 21.0, 60.0, 40.0, np.inf, 30.0, 20.0]  # outside and non-finite too
+    for u0 in (None, start):
+        sol = solve(wide_margin, u0, settings=SqpSettings(max_iter=4, qp_form=qp_form))
+        assert sol.status in (Status.OK, Status.MAX_ITERATIONS), sol.message
+        assert sol.constraint_violation == 0.0
+        assert bool(jnp.all(admissible.contains(jnp.asarray(sol.u_c), tol=0.0)))
+        assert sol.objective <= float(evaluate(wide_margin, admissible.project(jnp.asarray(start))[0]).objective)
+
+
+class _InfeasibleBackend:
+    """Clarabel, except that the QPs numbered in ``infeasible`` (from 1) come back primal infeasible."""
+
+    name = "infeasible"
+
+    def __init__(self, infeasible):
+        self.inner, self.infeasible, self.calls = default_backend(), infeasible, 0
+
+    def solve(self, qp):
+        self.calls += 1
+        if self.calls in self.infeasible:
+            return QPSolution.failure(qp, Status.PRIMAL_INFEASIBLE, "injected certificate")
+        return self.inner.solve(qp)
+
+
+def test_a_qp_infeasible_in_its_trust_region_is_solved_again_without_it(problem, wide_margin):
+    # the mechanism: linearised at controls outside the set (the old start: tanks 32 degC under an 18 K margin),
+    # the trust region (2 K) holds no admissible point; without it the same QP is solved
+    H4, u_out = wide_margin.horizon, default_controls(wide_margin.horizon)
+    u_out[:, 4:8] = 32.0
+    ro = _rollout(wide_margin, jnp.asarray(u_out))
+    lin = jax.tree_util.tree_map(np.asarray, _linearize(wide_margin, ro.x, jnp.asarray(u_out)))
+    layout = _layout(H4, int(ro.x.shape[-1]), 18.0, 0)
+    n = layout.n
+    build = dict(p_other=np.asarray(wide_margin.p_other), p_pv=np.asarray(wide_margin.p_pv), rho=100.0,
+                 band=wide_margin.config.band, scale=state_scale(lin), support=(0.0, 1.0))
+    for radius, expected in ((2.0, Status.PRIMAL_INFEASIBLE), (np.inf, Status.OK)):
+        qp = layout.build(lin, np.asarray(ro.x), u_out, np.zeros((H4, n + 9, n + 9)), radius=radius, **build)
+        assert default_backend().solve(qp).status == expected
+    # the SQP: an infeasible trust-region QP is solved again without the box, and the iterations go on
+    sol = solve(problem, settings=SqpSettings(backend=_InfeasibleBackend({1}), max_iter=4))
+    assert sol.status in (Status.OK, Status.MAX_ITERATIONS), sol.message
+    assert sol.radii[:2] == (2.0, np.inf) and len(sol.qp_iterations) == len(sol.radii) == sol.iterations + 1
+    assert sol.objective < float(evaluate(problem, default_controls(H)).objective)
+    # infeasible without the trust region too: a certificate for the problem itself, and the start comes back
+    backend = _InfeasibleBackend({1, 2})
+    sol = solve(problem, settings=SqpSettings(backend=backend))
+    assert sol.status == Status.PRIMAL_INFEASIBLE and backend.calls == 2 and sol.radii == (2.0, np.inf)
+    assert "without the trust region" in sol.message
+    assert_allclose(sol.u_c, default_controls(H), rtol=0)
+    assert sol.constraint_violation == 0.0
 
 
 def test_the_qp_pattern_is_built_once_and_its_values_updated(problem):

@@ -27,9 +27,17 @@ Curvature (``SqpSettings.curvature``):
 
 Convergence test: the QP's predicted reduction of the merit is at most
 ``tol_abs + tol_rel * |merit|``, or the trust radius falls below
-``radius_min``. The budget is ``max_iter`` QPs (12 as the paper), rejected
-steps included; at its end the best iterate is returned with
+``radius_min``. The budget is ``max_iter`` iterations (12 as the paper),
+rejected steps included; at its end the best iterate is returned with
 `Status.MAX_ITERATIONS`, which is a usable solution.
+
+Every iterate is admissible (the start is projected onto the set, each step's
+controls too), so the QP at an iterate always has a feasible point, the
+iterate itself. A QP reported primal infeasible within its trust region is
+therefore solved again without the trust region (recorded with radius
+``inf``) and its step judged as any other; only a certificate for that QP,
+whose hard constraints are the problem's own, is reported as
+`Status.PRIMAL_INFEASIBLE`.
 """
 
 from __future__ import annotations
@@ -66,7 +74,8 @@ class SqpSettings:
     """How the SQP iterates.
 
     Attributes:
-      max_iter: QPs at most (>= 1), rejected steps included (12, as the paper).
+      max_iter: iterations at most (>= 1), rejected steps included (12, as the paper); each solves one QP,
+        two where the first is infeasible within its trust region (module docstring).
       curvature: ``"exact"``, ``"bfgs"`` or ``"none"`` (module docstring).
       radius: initial trust radius, K (max norm on the controls).
       radius_max, radius_min: its limits, K; below ``radius_min`` the SQP stops (converged).
@@ -150,9 +159,10 @@ class SqpSolution:
     Attributes:
       u_c: the controls ``[H, 9]`` (degC), admissible.
       status: `Status.OK` (converged), `Status.MAX_ITERATIONS` (budget spent; usable), or the QP
-        backend's failure on the first QP (then ``u_c`` is the initial guess).
+        backend's failure on the first QP (then ``u_c`` is the initial guess projected onto the set;
+        `Status.PRIMAL_INFEASIBLE` only when the QP without the trust region is infeasible too).
       message: what ended the iterations.
-      iterations: QPs solved.
+      iterations: SQP iterations (QPs solved, less the re-solves without the trust region).
       objective: the merit ``grid + rho * violation + support_rho * support_deficit`` at ``u_c``
         (kW and K summed over blocks).
       grid: ``sum |p_grid|``. violation: comfort violation in the band the optimiser saw (backed off).
@@ -162,7 +172,7 @@ class SqpSolution:
       y, z, p_grid: predictions ``[H, 8]`` degC, ``[H, 1]`` kW, ``[H]`` kW under ``u_c``.
       time_s: wall time by part: ``model``, ``derivatives``, ``qp_build``, ``qp_solve``, ``total``.
       merits: the merit after each QP (the accepted iterate's).
-      radii: the trust radius each QP was solved with (K).
+      radii: the trust radius each QP was solved with (K; ``inf``: a re-solve without the trust region).
       ratios: actual over predicted merit reduction of each judged step (accepted when >= ``eta``).
       qp_iterations: the QP backend's iterations per QP.
     """
@@ -203,7 +213,8 @@ def default_backend(qp_form: str = "banded") -> ClarabelBackend:
 
 
 def default_controls(horizon: int) -> np.ndarray:
-    """A cold start ``[H, 9]``: zones 21, tanks 40, supply 50 degC (admissible)."""
+    """A cold start ``[H, 9]``: zones 21, tanks 40, supply 50 degC (admissible for tank margins up to 10 K;
+    `solve` projects it onto the problem's set)."""
     return np.tile(_COLD_START, (int(horizon), 1))
 
 
@@ -300,8 +311,9 @@ def _check_problem(problem: MpcProblem) -> None:
 def solve(problem: MpcProblem, u0=None, *, settings: SqpSettings = SqpSettings()) -> SqpSolution:
     """Solve one MPC problem from the initial controls ``u0 [H, 9]`` (default `default_controls`).
 
-    ``u0`` is projected onto the admissible set first. Never raises for a
-    solver outcome: a failed QP is reported in ``status``.
+    ``u0`` is projected onto the admissible set first (a non-finite entry takes
+    `jbc.constraints.SAFE_ACTION`'s value), and every returned ``u_c`` is in the
+    set. Never raises for a solver outcome: a failed QP is reported in ``status``.
 
     Raises:
       ValueError: a bad problem (not float64, a predictor without ``step``) or ``u0`` of the wrong shape.
@@ -320,7 +332,7 @@ def solve(problem: MpcProblem, u0=None, *, settings: SqpSettings = SqpSettings()
         times[part] += time.perf_counter() - t
         return out
 
-    u = np.asarray(cfg.admissible.project(jnp.asarray(np.nan_to_num(u0, nan=0.0)))[0])
+    u = np.asarray(cfg.admissible.project(jnp.asarray(u0))[0])  # non-finite entries: the safe action's
     ro, ev = timed("model", _evaluate, problem, jnp.asarray(u))
     merit = float(ev.objective)
     backend = settings.backend if settings.backend is not None else default_backend(settings.qp_form)
@@ -328,18 +340,31 @@ def solve(problem: MpcProblem, u0=None, *, settings: SqpSettings = SqpSettings()
     radius = settings.radius
     status, message = Status.MAX_ITERATIONS, f"{settings.max_iter} QPs without meeting the convergence test"
     merits, radii, ratios, qp_iters, iterations = [], [], [], [], 0
-    for _ in range(settings.max_iter):
+
+    def solve_qp(radius):  # the QP at the current iterate u
         t = time.perf_counter()
         qp = form.qp(u, radius)
         times["qp_build"] += time.perf_counter() - t
         t = time.perf_counter()
         sol = backend.solve(qp)
         times["qp_solve"] += time.perf_counter() - t
-        iterations += 1
         qp_iters.append(int(sol.iterations))
         radii.append(radius)
+        return sol
+
+    for _ in range(settings.max_iter):
+        sol = solve_qp(radius)
+        iterations += 1
+        infeasible_in_box = sol.status == Status.PRIMAL_INFEASIBLE
+        if infeasible_in_box:
+            # u is admissible and inside its own trust region, so the QP has a feasible point: the certificate
+            # is the box's or the solver's tolerance, not the problem's. The QP without the box has the
+            # problem's hard constraints and decides
+            sol = solve_qp(math.inf)
         if sol.status not in (Status.OK, Status.ALMOST_SOLVED):
             status, message = sol.status, f"QP {iterations} failed: {sol.message}"
+            if infeasible_in_box:
+                message += " (within its trust region and without the trust region too)"
             if iterations > 1:  # the iterate so far is admissible and no worse than the start: keep it
                 status = Status.NUMERICAL_ERROR
             merits.append(merit)

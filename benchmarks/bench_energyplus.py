@@ -5,7 +5,7 @@
 
 Both plants get the same open-loop controls: RB 20 (`jbc.control.rule_based`)
 on the outdoor temperature of the weather file (default: the Barcelona IWEC
-file of ``../shared/energym``, or ``$JBC_SHARED/energym``), block ``k`` of
+file of the data folder, `jbc.data`: ``jbc data fetch`` or ``$JBC_DATA``), block ``k`` of
 the EnergyPlus run getting the same 9 setpoints as block ``k`` of the JAX run.
 
 1. ``--days`` days from ``--start``: EnergyPlus (`jbc.sims.energyplus.EnergyPlusPlant`)
@@ -39,8 +39,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-ENERGYM = Path(os.environ.get("JBC_SHARED", REPO.parent / "shared")) / "energym"
+from jbc import data
+
+ENERGYM = data.data_dir()
 WARMUP_DAYS = 7
 BLOCKS_PER_DAY = 96
 
@@ -211,7 +212,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = ap.parse_args(argv)
     for name in ("idf", "epw"):
         if not getattr(args, name).is_file():
-            ap.error(f"--{name}: no such file {getattr(args, name)} (set JBC_SHARED or pass --{name})")
+            ap.error(f"--{name}: no such file {getattr(args, name)} (run `jbc data fetch`, set JBC_DATA or pass --{name})")
     return args
 
 

@@ -14,15 +14,14 @@ IWEC (direct statistics), then moves the ones whose effect is indirect by
 moment matching on simulated years, and prints the `SyntheticClimate` to
 paste into ``jbc/sims/weather/climate.py``.
 
-Needs pvlib (test extra) to read the EPW files and ``../shared/energym``
-(or ``$JBC_SHARED/energym``).
+Needs pvlib (test extra) to read the EPW files and the paper's data files
+(``jbc data fetch`` or ``$JBC_DATA``, `jbc.data`).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
 import time
 from pathlib import Path
@@ -30,6 +29,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from jbc import data
 from jbc.sims.clearsky import clear_sky_ghi
 from jbc.sims.weather import Weather, synthetic_weather
 from jbc.sims.weather.climate import BARCELONA_CLIMATE, SyntheticClimate
@@ -38,7 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # the calibration statistics live beside the tests that check them
 from weather_stats import epw_weather, monthly_statistics  # noqa: E402
 
-ENERGYM = Path(os.environ.get("JBC_SHARED", REPO.parent / "shared")) / "energym"
+ENERGYM = data.data_dir()
 IWEC = ENERGYM / "ESP_Barcelona.081810_IWEC.epw"
 TMYX = ENERGYM / "ESP_CT_Barcelona-El.Prat.AP.081810_TMYx.epw"
 MONTHS = ("Jan", "Feb", "Mar", "Apr", "May", "Jun", "Jul", "Aug", "Sep", "Oct", "Nov", "Dec")
@@ -234,7 +234,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=5, help="moment-matching rounds of --fit (default 5)")
     args = ap.parse_args(argv)
     if not IWEC.exists():
-        print(f"needs {IWEC} (the shared reference data)", file=sys.stderr)
+        print(f"needs {IWEC} (run `jbc data fetch` or set JBC_DATA)", file=sys.stderr)
         return 2
     jax.config.update("jax_enable_x64", True)
     t0 = time.perf_counter()

@@ -21,26 +21,25 @@ The fitted runs are replayed together, so they need equal lengths: runs of
 different lengths are fitted on their first common whole days (a note says
 so); the scores always cover whole runs.
 
-Needs ``../shared/energym`` and optax.
+Needs the data folder with its ``traces/`` (``$JBC_DATA``, `jbc.data`) and optax.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from jbc import signals
+from jbc import data, signals
 from jbc.experiments import calibration as cal
 from jbc.sims import plant
 from jbc.sims.plant import fidelity
 from jbc.sims.plant import params as P
 from jbc.sims.weather import read_epw
 
-ENERGYM = Path(os.environ.get("JBC_SHARED", Path(__file__).resolve().parents[2] / "shared")) / "energym"
+ENERGYM = data.data_dir()
 NAMES = cal.MULTIPLIERS
 BLOCKS_PER_DAY = 96
 

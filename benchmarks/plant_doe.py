@@ -25,7 +25,7 @@ grid error and supply MAE, per run. ``kpis`` puts the rule-based KPIs of
 both plants side by side (IWEC, 1 February - 31 March; EnergyPlus runs
 once, cached in ``DIR``).
 
-Needs ``../shared/energym`` and, for ``generate``, EnergyPlus (``pip install -e ".[energyplus]"``).
+Needs the data folder with its ``traces/`` (``$JBC_DATA``, `jbc.data`) and, for ``generate``, EnergyPlus (``pip install -e ".[energyplus]"``).
 """
 
 from __future__ import annotations
@@ -34,13 +34,14 @@ import argparse
 import dataclasses
 import json
 import multiprocessing
-import os
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-ENERGYM = Path(os.environ.get("JBC_SHARED", Path(__file__).resolve().parents[2] / "shared")) / "energym"
+from jbc import data
+
+ENERGYM = data.data_dir()
 IWEC = ENERGYM / "ESP_Barcelona.081810_IWEC.epw"
 IDF = ENERGYM / "Apartments_heavy_th.idf"
 DAYS = 14

@@ -5,7 +5,8 @@ with ``fcntl.flock``; a second holder is refused at once with `LockHeld`
 naming the first one's pid and command (written into the file). The
 operating system drops the lock when the process ends, however it ends, so
 a killed run never leaves a folder locked; a clean exit also removes the
-file. Standard library only (the CLI imports it before anything heavy).
+file (the CLI turns SIGTERM into an interrupt, so a terminated run exits
+cleanly; only SIGKILL leaves the file, unlocked, for the next run to take). Standard library only (the CLI imports it before anything heavy).
 On a platform without ``fcntl`` (Windows) no lock is taken.
 """
 

@@ -56,6 +56,11 @@ def parse_local_time(text: str, *, year: int, utc_offset_h: float = 0.0,
     return float(from_datetime64(dt, utc_offset_h))
 
 
+def days_text(days: float) -> str:
+    """A number of days in words: ``"1 day"``, ``"0.5 days"``, ``"59 days"``."""
+    return f"{float(days):g} day{'' if float(days) == 1.0 else 's'}"
+
+
 def year_of(t_s: float, utc_offset_h: float = 0.0) -> int:
     """Calendar year (local standard time) of one time stamp."""
     return int(str(to_datetime64(t_s, utc_offset_h))[:4])

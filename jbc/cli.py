@@ -4,8 +4,13 @@ Every expected failure (a bad option, bad input, a file that cannot be
 written, EnergyPlus failing or missing, an output folder in use) ends the
 command with one line ``jbc <command>: error: ...`` on stderr and exit
 status 2; ``jbc --debug <command>`` shows the traceback instead. Library
-warnings print as ``jbc <command>: warning: ...``. This module imports no
-JAX until a command runs, so ``jbc --help`` is instant.
+warnings print as ``jbc <command>: warning: ...``. Ctrl-C and SIGTERM end a
+command alike: ``jbc <command>: interrupted``, the output folder's lock
+released, a checkpoint kept to resume from; exit status 130 (143 for
+SIGTERM). This module imports no JAX until a command runs: every option,
+and the options that depend on each other (a command's ``check``), are
+checked first, so ``jbc --help`` and a refused option are instant, and a
+refused command leaves no output folder behind.
 """
 
 from __future__ import annotations
@@ -13,14 +18,18 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import signal
 import sys
 import warnings
 from pathlib import Path
 
-from jbc import __version__, _lock
+from jbc import __version__, _limits, _lock
 
 #: ``jbc.control.rule_based.RULE_BASED``'s names (tests/test_bad_input_cli.py checks), so ``--help`` needs no JAX.
 CONTROLLERS = ("rb19", "rb19_5", "rb20", "rb21")
+#: The models' input and output counts, ``len(jbc.signals.MODEL_INPUTS)`` and ``len(jbc.signals.OUTPUTS)``
+#: (tests/test_bad_input_cli.py checks), so that ``jbc identify`` checks its sizes before JAX loads.
+MODEL_SIZES = (12, 8)
 
 _LOCK_NAME = ".jbc.lock"
 
@@ -121,6 +130,41 @@ def _count_or_words(unit: str, minimum: int, none_word: str):
     return parse
 
 
+def _local_time(text: str) -> str:
+    """``text`` as typed, once it reads as a local date/time (`jbc.calendar.parse_local_time`; numpy, no JAX).
+
+    A date without a year is read in a leap year here (02-29 passes); the weather's year decides later.
+    """
+    from jbc import calendar
+
+    try:
+        calendar.parse_local_time(text, year=2000)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a date MM-DD or YYYY-MM-DD, optionally with ' HH:MM' (local "
+                                         f"standard time), got {text!r}") from None
+    return text
+
+
+def _backoff(text: str) -> float:
+    """A comfort back-off in K: ``MpcConfig.backoff_k``'s range, [0, half the comfort band)."""
+    low, high = _limits.COMFORT_BAND_C
+    k = _number(text, "a finite back-off in K", minimum=0.0, strict=False)
+    if k >= 0.5 * (high - low):  # MpcConfig's bound (tests/test_bad_input_cli.py checks that they agree)
+        raise argparse.ArgumentTypeError(f"expected a back-off in [0, {0.5 * (high - low):g}) K (less than half the "
+                                         f"comfort band [{low:g}, {high:g}] degC), got {text}")
+    return k
+
+
+def _model_file(text: str) -> Path:
+    """A model file that exists, or ``oracle`` (unless a file of that name exists)."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{path} is a folder, expected an .h5 model file or 'oracle'")
+    if not path.is_file() and text != "oracle":
+        raise argparse.ArgumentTypeError(f"no such file {path} (a model file, or 'oracle')")
+    return path
+
+
 def _out_folder(text: str) -> Path:
     path = Path(text)
     if path.exists() and not path.is_dir():
@@ -212,24 +256,30 @@ def _cmd_simulate(args) -> int:
         weather, label = _simulation_weather(args)
         runs = run_controllers({n: RULE_BASED[n] for n in names}, plant, weather, start=args.start,
                                days=args.days, warmup_days=args.warmup_days, out=args.out, weather_label=label,
-                               progress=not args.quiet)
+                               force=args.force, log=print, progress=not args.quiet)
     print(runs.table)
     print(f"\nresults: {args.out}/ (trajectories *.h5, figures *.png, kpis.md"
           f"{', controllers.png' if runs.comparison else ''})")
     return 0
 
 
+def _is_oracle(args) -> bool:
+    return str(args.model) == "oracle" and not args.model.is_file()
+
+
+def _check_mpc(args) -> None:
+    if _is_oracle(args) and args.plant != "jax":
+        raise _UsageError("jbc mpc", "--model oracle: the oracle is the JAX plant itself; it controls --plant jax only")
+    if _is_oracle(args) and (args.support_min or args.jacobian_lags != "auto" or args.reduced_order != "auto"):
+        raise _UsageError("jbc mpc", "--model oracle: --support-min, --jacobian-lags and --reduced-order do not "
+                                     "apply to it")
+
+
 def _cmd_mpc(args) -> int:
     from jbc.experiments.mpc_runs import mpc_controller, oracle_controller
     from jbc.experiments.closed_loops import run_controllers
 
-    oracle = str(args.model) == "oracle" and not args.model.is_file()
-    if oracle and args.plant != "jax":
-        raise ValueError("--model oracle: the oracle is the JAX plant itself; it controls --plant jax only")
-    if oracle and (args.support_min or args.jacobian_lags != "auto" or args.reduced_order != "auto"):
-        raise ValueError("--model oracle: --support-min, --jacobian-lags and --reduced-order do not apply to it")
-    if not oracle and not args.model.is_file():
-        raise ValueError(f"--model: no such file {args.model} (a model file, or 'oracle')")
+    oracle = _is_oracle(args)
     with contextlib.ExitStack() as stack:
         plant = _plant(args, stack)
         weather, label = _simulation_weather(args)
@@ -245,13 +295,14 @@ def _cmd_mpc(args) -> int:
                                               jacobian_lags=args.jacobian_lags, reduced_order=args.reduced_order)
         runs = run_controllers({name: controller}, plant, weather, start=args.start, days=args.days,
                                warmup_days=args.warmup_days, out=args.out, weather_label=label,
-                               progress=not args.quiet)
+                               force=args.force, log=print, progress=not args.quiet)
     print(runs.table)
     print(f"\nresults: {args.out}/ ({name}.h5 with the per-step solver records, {name}.png, kpis.md)")
     return 0
 
 
 def _cmd_compare_plants(args) -> int:
+    from jbc import calendar
     from jbc.eval.plant_comparison import format_comparison_table, format_energy_book
     from jbc.experiments.plant_comparison import compare_plants
     from jbc.sims import plant
@@ -263,7 +314,7 @@ def _cmd_compare_plants(args) -> int:
         errors, runs = compare_plants(ep, plant.JaxPlant(plant.energyplus_params()), args.weather, start=args.start,
                                       days=args.days, control_sets=sets, seed=args.seed, out=args.out,
                                       progress=not args.quiet)
-    period = f"{Path(args.weather).name}, {args.days:g} days from {args.start}"
+    period = f"{Path(args.weather).name}, {calendar.days_text(args.days)} from {args.start}"
     table = format_comparison_table(errors, title=f"JAX plant against EnergyPlus ({Path(args.idf).name}), "
                                                   f"{period}, identical controls")
     book = format_energy_book(runs, title=f"Energy books, mean over the run (kW), {period}")
@@ -286,11 +337,44 @@ def _cmd_energyplus_upgrade(args) -> int:
     return 0
 
 
+def _cmd_data_fetch(args) -> int:
+    import os
+
+    from jbc import data
+    from jbc.sims.energyplus import energyplus_available
+
+    dest = Path(os.path.abspath(args.dir)) if args.dir is not None else data.cache_dir()
+    paths = data.fetch(dest, base_url=args.url or data.ENERGYM_URL, progress=sys.stderr.isatty())
+    print(f"{dest}: {len(paths)} files, Energym ({data.ENERGYM_REPOSITORY} at {data.ENERGYM_COMMIT[:12]}, "
+          f"BSD-3: LICENSE.txt), each checked by its SHA-256")
+    print("\n".join(f"  {p.relative_to(dest)}" for p in paths))
+    if Path(dest).resolve() != data.data_dir().resolve():
+        where = f"{data.ENV} is set" if os.environ.get(data.ENV) else "the user cache"
+        print(f"jbc reads {data.data_dir()} ({where}): set {data.ENV}={dest} to use these files")
+    if not energyplus_available():
+        print("note: EnergyPlus is not installed; the v25/ models are ready for it (pip install \"jbc[energyplus]\")")
+    return 0
+
+
 def _data_source(args, stack: contextlib.ExitStack):
     """``(plant, weather)`` of ``jbc identify`` and ``jbc evaluate`` (``weather=None``: the synthetic default)."""
     if args.plant == "energyplus" and args.weather == "synthetic":
         raise ValueError("--plant energyplus needs --idf PATH and --weather PATH.epw")
     return _plant(args, stack), (None if args.weather == "synthetic" else args.weather)
+
+
+def _check_identify(args) -> None:
+    n_inputs, n_outputs = MODEL_SIZES
+    most = _limits.n4sid_max_order(args.block_rows, n_outputs)
+    if args.order > most:
+        raise _UsageError("jbc identify", f"--order: expected at most {most} states for --block-rows "
+                                          f"{args.block_rows} ({n_outputs} outputs x (block rows - 1)), got "
+                                          f"{args.order}")
+    least = _limits.n4sid_min_points(args.order, args.block_rows, n_inputs)
+    if args.points < least:
+        raise _UsageError("jbc identify", f"--points: expected at least {least} points for --order {args.order} and "
+                                          f"--block-rows {args.block_rows} (N4SID needs ({n_inputs} inputs + 2) x "
+                                          f"block rows + order - 1), got {args.points}")
 
 
 def _cmd_identify(args) -> int:
@@ -390,7 +474,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     def closed_loop_args(p, out: str):
         """The period, weather, plant and output options of ``simulate`` and ``mpc``."""
-        p.add_argument("--start", default="02-01", help="first day, MM-DD or YYYY-MM-DD (default 02-01)")
+        p.add_argument("--start", type=_local_time, default="02-01",
+                       help="first day, MM-DD or YYYY-MM-DD (default 02-01)")
         p.add_argument("--days", type=_days, default=59.0, help="days to record (default 59: February and March)")
         p.add_argument("--warmup-days", type=_warmup_days, default=7.0,
                        help="closed-loop days before the start (default 7)")
@@ -403,6 +488,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--mapping", type=Path,
                        help="control/channel mapping JSON for --idf (default: Energym apartments)")
         p.add_argument("--quiet", action="store_true", help="no progress bars")
+        p.add_argument("--force", action="store_true",
+                       help="run every controller again from the start (default: a finished run in --out with the "
+                            "same inputs is kept, an interrupted one resumes)")
 
     p = add("simulate", help="run controllers on the JAX plant and print the KPI table",
             description="Closed-loop runs with perfect forecasts; writes each trajectory (HDF5), a "
@@ -416,10 +504,10 @@ def build_parser() -> argparse.ArgumentParser:
             description="Closed loop of the paper's MPC (grid exchange under soft comfort constraints, SQP with "
                         "Clarabel QPs) with perfect forecasts; writes the trajectory with each step's solver "
                         "records (HDF5), a figure and the KPI table to --out. Resumes from its checkpoint.")
-    p.add_argument("--model", type=Path, required=True,
+    p.add_argument("--model", type=_model_file, required=True,
                    help="a model file: LSS-NL (jbc identify) or ENC-DEC (jbc train); or 'oracle': the JAX plant "
                         "itself with relaxed switching, its state known (the bound for every learned model)")
-    p.add_argument("--backoff", type=_number_at_least(0.0, "back-off in K"), default=0.0,
+    p.add_argument("--backoff", type=_backoff, default=0.0,
                    help="comfort back-off, K: the optimiser sees [19 + K, 24 - K] (default 0, as the paper)")
     p.add_argument("--support-min", type=_number_at_least(0.0, "kernel density"), default=0.0,
                    help="keep each planned block where the model's ridge has training data: a soft lower bound "
@@ -439,7 +527,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "recursion with N states (banded rows, an approximation); 'none' for the whole Jacobian; "
                         "auto (default): 16 for ENC-DEC unless --jacobian-lags is given")
     closed_loop_args(p, "out/mpc")
-    p.set_defaults(run=_cmd_mpc, lock="folder")
+    p.set_defaults(run=_cmd_mpc, check=_check_mpc, lock="folder")
 
     p = add("compare-plants", help="the JAX plant against EnergyPlus under identical controls",
             description="Drive both plants open loop with the same controls (rule-based and random "
@@ -448,7 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--idf", type=Path, required=True, help="the EnergyPlus model (9.5 or 25.2 input)")
     p.add_argument("--weather", type=Path, required=True, help="EPW file (both plants read it)")
     p.add_argument("--mapping", type=Path, help="control/channel mapping JSON (default: Energym apartments)")
-    p.add_argument("--start", default="02-01", help="first day, MM-DD (default 02-01)")
+    p.add_argument("--start", type=_local_time, default="02-01", help="first day, MM-DD (default 02-01)")
     p.add_argument("--days", type=_whole_days, default=14, help="whole days (default 14)")
     p.add_argument("--controls", default="rb19,rb19_5,rb20,rb21,random",
                    help="comma-separated control sets (default: all five)")
@@ -467,7 +555,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("identify", help="identify an LSS-NL model (N4SID + Kalman + RBF ridge)",
             description="Generate the paper's multisine training set and fit LSS-NL; writes HDF5.")
-    p.add_argument("--points", type=_count("points"), default=4000, help="15-minute training samples (default 4000)")
+    p.add_argument("--points", type=_count("points"), default=4000,
+                   help="15-minute training samples (default 4000; at least 14 x block rows + order - 1)")
     p.add_argument("--seed", type=_seed, default=1, help="seed of the excitation and synthetic weather (default 1)")
     p.add_argument("--order", type=_count("states"), default=8, help="state dimension (default 8)")
     p.add_argument("--block-rows", type=_count("block rows", 2), default=20, help="N4SID block rows (default 20)")
@@ -478,7 +567,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "the paper's ridge does not centre)")
     p.add_argument("--out", type=_out_file, default="model.h5", help="model file (default model.h5)")
     plant_args(p)
-    p.set_defaults(run=_cmd_identify, lock="file")
+    p.set_defaults(run=_cmd_identify, check=_check_identify, lock="file")
 
     p = add("train", help="train ENC-DEC models (LSTM encoder-decoder) under one vmap",
             description="Generate the paper's seven-year piecewise-constant training set and train ENC-DEC "
@@ -507,9 +596,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("evaluate", help="forecast errors of models on the January-April test set",
             description="Sliding windows of one hour and one day; MAE and sMRAE of temperatures and "
                         "thermal power, in the paper's appendix format.")
-    p.add_argument("models", nargs="+", type=Path, metavar="MODEL.h5")
+    p.add_argument("models", nargs="+", type=Path, metavar="MODEL.h5",
+                   help="model files to evaluate: LSS-NL (jbc identify) or ENC-DEC (jbc train), one row each")
     p.add_argument("--test-seed", type=_seed, default=0, help="seed of the test set (default 0)")
-    p.add_argument("--stop", default="05-01", help="end of the test set (default 05-01: January to April)")
+    p.add_argument("--stop", type=_local_time, default="05-01",
+                   help="end of the test set (default 05-01: January to April)")
     p.add_argument("--test-data", type=Path, help="a saved test dataset instead of generating one")
     p.add_argument("--paper", action="store_true", help="append the paper's LSS-NL and ENC-DEC rows")
     p.add_argument("--plot", type=_out_file, metavar="FILE.png", help="temperature and power error distributions")
@@ -525,6 +616,18 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("src", type=Path, metavar="IN.idf")
     q.add_argument("dst", type=_out_file, metavar="OUT.idf")
     q.set_defaults(run=_cmd_energyplus_upgrade)
+
+    p = add("data", help="the paper's building and weather files", description="The paper's building and weather "
+            "files: the Energym Apartments model and its Barcelona weather (BSD-3).")
+    dsub = p.add_subparsers(dest="data_command", required=True, metavar="{fetch}")
+    q = dsub.add_parser("fetch", parents=[common], help="download them into the user cache",
+                        description="Download the Energym files at a pinned commit, check each SHA-256, and write "
+                                    "the models upgraded to EnergyPlus 25.2 input in v25/ (once). jbc reads them "
+                                    "from the user cache, or from $JBC_DATA when it is set.")
+    q.add_argument("--dir", type=Path, help="download into DIR instead (then set JBC_DATA=DIR)")
+    q.add_argument("--url", help="a mirror of the Energym repository's files at the pinned commit, with its "
+                                 "layout (default: GitHub's raw files, jbc.data.ENERGYM_URL)")
+    q.set_defaults(run=_cmd_data_fetch)
     return parser
 
 
@@ -574,11 +677,35 @@ def _expected(err: BaseException) -> bool:
     return ep is not None and isinstance(err, ep.EnergyPlusError)
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the run is: it ends as after Ctrl-C (lock released, checkpoint kept, one line)."""
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated()
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts():
+    """SIGTERM raises `_Terminated` in the ``with`` block (in the main thread; elsewhere it stays as it is)."""
+    try:
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:  # not the main thread: only it can take signals
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run ``jbc ARGV``; the exit status (0, 2 on an expected failure, 130 on Ctrl-C)."""
+    """Run ``jbc ARGV``; the exit status (0, 2 on an expected failure, 130 on Ctrl-C, 143 on SIGTERM)."""
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        if getattr(args, "check", None) is not None:  # options that depend on each other, before anything runs
+            args.check(args)
     except _UsageError as err:
         print(f"{err.prog}: error: {_one_line(err)}", file=sys.stderr)
         return 2
@@ -590,16 +717,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{command}: warning: {_one_line(message)}{where}", file=sys.stderr)
 
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), _sigterm_interrupts():
             warnings.showwarning = show_warning
             with _output_lock(args, command):
                 _enable_x64()
                 return args.run(args)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM (`_Terminated`)
         if args.debug:
             raise
-        print(f"{command}: interrupted", file=sys.stderr)
-        return 130
+        terminated = isinstance(err, _Terminated)
+        print(f"{command}: interrupted{' (SIGTERM)' if terminated else ''}", file=sys.stderr)
+        return 143 if terminated else 130
     except Exception as err:  # sorted by _expected: bugs still raise
         if args.debug or not _expected(err):
             raise

@@ -9,6 +9,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -67,9 +68,98 @@ def assert_one_error(argv, capsys, command, message):
     (["compare-plants", "--idf", "m.idf", "--weather", "w.epw", "--days", "1.5"],
      "--days: expected a whole number of days >= 1, got 1.5"),
 ])
-def test_numbers_are_checked_at_parse_time(argv, message, capsys, monkeypatch):
+def test_numbers_are_checked_at_parse_time(argv, message, capsys, monkeypatch, tmp_path):
     monkeypatch.setattr(cli, "_enable_x64", lambda: pytest.fail("the command ran"))
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "m.h5").write_text("")  # --model must name an existing file
     assert_one_error(argv, capsys, argv[0], message)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["identify", "--points", "1"], "--points: expected at least 287 points for --order 8 and --block-rows 20 "
+                                    "(N4SID needs (12 inputs + 2) x block rows + order - 1), got 1"),
+    (["identify", "--points", "200"], "--points: expected at least 287 points for --order 8 and --block-rows 20"),
+    (["identify", "--points", "286"], "--points: expected at least 287 points for --order 8 and --block-rows 20"),
+    (["identify", "--points", "146", "--block-rows", "10"],
+     "--points: expected at least 147 points for --order 8 and --block-rows 10"),
+    (["identify", "--points", "30", "--block-rows", "2", "--order", "4"],
+     "--points: expected at least 31 points for --order 4 and --block-rows 2"),
+    (["identify", "--points", "4000", "--order", "200"],
+     "--order: expected at most 152 states for --block-rows 20 (8 outputs x (block rows - 1)), got 200"),
+    (["mpc", "--model", "m.h5", "--backoff", "3"],
+     "--backoff: expected a back-off in [0, 2.5) K (less than half the comfort band [19, 24] degC), got 3"),
+    (["mpc", "--model", "m.h5", "--backoff", "2.5"], "--backoff: expected a back-off in [0, 2.5) K"),
+    (["mpc", "--model", "m.h5", "--backoff", "-1"], "--backoff: expected a finite back-off in K >= 0, got -1"),
+    (["mpc", "--model", "models"], "--model: models is a folder, expected an .h5 model file or 'oracle'"),
+    (["simulate", "--start", "13-40"], "--start: expected a date MM-DD or YYYY-MM-DD, optionally with ' HH:MM' "
+                                       "(local standard time), got '13-40'"),
+    (["mpc", "--model", "oracle", "--start", "02-30"], "--start: expected a date MM-DD or YYYY-MM-DD"),
+    (["compare-plants", "--idf", "m.idf", "--weather", "w.epw", "--start", "2-1x"], "--start: expected a date"),
+    (["evaluate", "m.h5", "--stop", "05-32"], "--stop: expected a date MM-DD or YYYY-MM-DD"),
+])
+def test_options_that_depend_on_others_are_checked_before_the_command(argv, message, capsys, monkeypatch, tmp_path):
+    monkeypatch.setattr(cli, "_enable_x64", lambda: pytest.fail("the command ran"))
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "m.h5").write_text("")
+    (tmp_path / "models").mkdir()
+    out = [] if argv[0] == "evaluate" else ["--out", tmp_path / "out"]  # evaluate writes no folder
+    assert_one_error([*argv, *out], capsys, argv[0], message)
+    assert not (tmp_path / "out").exists()  # nothing created
+
+
+def test_identify_accepts_the_least_points():
+    for argv in (["--points", "287"], ["--points", "143", "--block-rows", "10", "--order", "4"],
+                 ["--points", "28", "--block-rows", "2", "--order", "1"]):
+        args = cli.build_parser().parse_args(["identify", *argv])
+        args.check(args)
+
+
+def test_identify_lss_nl_refuses_too_few_points_before_making_data(tmp_path, monkeypatch):
+    from jbc.experiments import datasets, identification
+
+    monkeypatch.setattr(datasets, "lssnl_training_set", lambda *args, **kwargs: pytest.fail("data were made"))
+    with pytest.raises(ValueError, match=r"identify_lss_nl: points: expected at least 287 for order=8 and "
+                                         r"block_rows=20 \(N4SID needs \(12 inputs \+ 2\) x block_rows \+ order - 1\), "
+                                         r"got 200"):
+        identification.identify_lss_nl(200, 1, out=tmp_path / "m.h5")
+    with pytest.raises(ValueError, match=r"identify_lss_nl: order: expected 1 to 8 states for block_rows=2"):
+        identification.identify_lss_nl(4000, 1, out=tmp_path / "m.h5", order=9, block_rows=2)
+    assert not (tmp_path / "m.h5").exists()
+
+
+def test_the_backoff_bound_is_mpc_configs():
+    import argparse
+
+    from jbc.constraints import COMFORT_BAND_C
+    from jbc.solvers.mpc_problem import MpcConfig
+
+    half = 0.5 * (COMFORT_BAND_C[1] - COMFORT_BAND_C[0])
+    assert cli._backoff(repr(half - 1e-9)) == MpcConfig(backoff_k=half - 1e-9).backoff_k
+    with pytest.raises(argparse.ArgumentTypeError):
+        cli._backoff(repr(half))
+    with pytest.raises(ValueError, match="MpcConfig.backoff_k"):
+        MpcConfig(backoff_k=half)
+
+
+def test_refusals_import_no_jax_and_create_nothing(tmp_path):
+    (tmp_path / "m.h5").write_text("")
+    (tmp_path / "folder.h5").mkdir()
+    cases = [["simulate", "--start", "13-40"], ["mpc", "--model", "missing.h5"], ["mpc", "--model", "folder.h5"],
+             ["mpc", "--model", "m.h5", "--backoff", "3"], ["mpc", "--model", "oracle", "--plant", "energyplus"],
+             ["identify", "--points", "200"]]
+    code = textwrap.dedent(f"""
+        import contextlib, io, os, sys
+        from jbc import cli
+        for i, argv in enumerate({cases!r}):
+            with contextlib.redirect_stderr(io.StringIO()) as err:
+                status = cli.main(argv + ["--out", f"out{{i}}" + (".h5" if argv[0] == "identify" else "")])
+            print(status, err.getvalue().count("error: --"), sorted(os.listdir(".")))
+        print(sorted(m for m in sys.modules if m.split(".")[0] in ("jax", "jaxlib", "h5py")))
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=tmp_path).stdout.splitlines()
+    assert out[:-1] == ["2 1 ['folder.h5', 'm.h5']"] * len(cases)  # exit 2, the option named, no out* created
+    assert out[-1] == "[]"
 
 
 def test_an_unknown_option_is_one_line(capsys):
@@ -320,6 +410,45 @@ def test_the_controller_names_match_the_library():
     from jbc.control.rule_based import RULE_BASED
 
     assert cli.CONTROLLERS == tuple(RULE_BASED)
+
+
+def test_the_model_sizes_and_the_comfort_band_match_the_library():
+    from jbc import _limits, constraints, signals
+
+    assert cli.MODEL_SIZES == (len(signals.MODEL_INPUTS), len(signals.OUTPUTS))
+    assert constraints.COMFORT_BAND_C is _limits.COMFORT_BAND_C
+
+
+def test_evaluate_help_explains_its_model_files(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["evaluate", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert "MODEL.h5 model files to evaluate: LSS-NL (jbc identify) or ENC-" in help_text and "(jbc train)" in help_text
+
+
+def test_sigterm_releases_the_lock_and_says_interrupted(tmp_path):
+    code = textwrap.dedent(f"""
+        import sys, time
+        from jbc import cli
+
+        def slow(args):
+            print("running", flush=True)
+            time.sleep(60)
+
+        cli._cmd_simulate, cli._enable_x64 = slow, lambda: None  # a command that runs until stopped, no JAX
+        sys.exit(cli.main(["simulate", "--out", {str(tmp_path)!r}, "--quiet"]))
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "running"
+        assert (tmp_path / ".jbc.lock").exists()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 143 and err.splitlines() == ["jbc simulate: interrupted (SIGTERM)"]
+    assert not (tmp_path / ".jbc.lock").exists()
 
 
 def test_import_jbc_is_lazy_and_complete():

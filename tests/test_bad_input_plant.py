@@ -74,9 +74,14 @@ def test_forecast_errors_of_a_nan_model_are_nan():
     values = 20.0 + rng.standard_normal((60, len(MODEL_CHANNELS)))
     traj = signals.Trajectory(jnp.asarray(values), MODEL_CHANNELS, tuple(signals.CHANNELS[c].unit for c in MODEL_CHANNELS),
                               0.0, 900.0)
-    e = forecast.forecast_errors(NanModel(), traj, 4, n_past=8)
+    # 60 steps hold 13 windows of 8 + 4: 52 p_th samples, all NaN; 416 finite zone temperatures
+    with pytest.warns(RuntimeWarning, match=r"forecast_errors: 0 of 416 zone-temperature and 52 of 52 p_th samples "
+                                            r"of the 4-step windows are not finite"):
+        e = forecast.forecast_errors(NanModel(), traj, 4, n_past=8)
     assert np.isnan(e.mae_p) and np.isnan(e.smrae_p)
     assert np.isfinite(e.mae_t) and np.isfinite(e.smrae_t)
+    with pytest.warns(RuntimeWarning, match=r"evaluate_models: nan: 0 of 416 .* and 52 of 52 p_th"):
+        forecast.evaluate_models({"nan": NanModel()}, traj, windows={"one hour": 4}, n_past=8)
 
 
 # -- the plant's entry points -------------------------------------------------------------------------

@@ -83,7 +83,7 @@ def test_sub_hourly_file_truncated(tmp_path):
     write_epw(path, w)
     assert read_epw(path, year=2017).n_steps == 96
     _write(path, _lines(path)[:-4])  # the last hour's four records
-    with pytest.raises(ValueError, match=r"declares 1/1-1/1 \(1 days, 96 records at 4 per hour\), found 92"):
+    with pytest.raises(ValueError, match=r"declares 1/1-1/1 \(1 day, 96 records at 4 per hour\), found 92"):
         read_epw(path)
 
 
@@ -93,7 +93,7 @@ def test_more_rows_than_declared(tmp_path):
     lines = _lines(path)
     lines[7] = lines[7].rsplit(",", 1)[0] + ", 1/ 1"  # the header says one day
     _write(path, lines)
-    with pytest.raises(ValueError, match=r"declares 1/1-1/1 \(1 days, 24 records .* found 48 data rows: the file "
+    with pytest.raises(ValueError, match=r"declares 1/1-1/1 \(1 day, 24 records .* found 48 data rows: the file "
                                          r"holds more than its header declares"):
         read_epw(path)
 

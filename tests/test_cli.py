@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+import textwrap
+
+import h5py
 import pytest
 
 from jbc import cli
@@ -40,16 +46,19 @@ def test_help_lists_commands(capsys):
         assert f"    {command}" in out, command
 
 
+#: a closed loop of 192 blocks, two checkpoints (the runs below share one compilation)
+SIMULATE = ["simulate", "--controller", "rb20", "--days", "1.75", "--warmup-days", "0.25"]
+
+
 def test_simulate_writes_trajectory_figure_and_table(tmp_path, capsys):
     from jbc.signals import Trajectory
 
     out = tmp_path / "run"
-    assert cli.main(["simulate", "--controller", "rb20", "--days", "0.5", "--warmup-days", "0.25",
-                     "--out", str(out), "--quiet"]) == 0
+    assert cli.main(SIMULATE + ["--out", str(out), "--quiet"]) == 0
     text = capsys.readouterr().out
     assert "| RB 20" in text and "P_th (kW)" in text
     tr = Trajectory.from_hdf5(out / "rb20.h5")
-    assert tr.n_steps == 48 and str(tr.datetimes()[0]) == "2017-02-01T00:15:00"
+    assert tr.n_steps == 168 and str(tr.datetimes()[0]) == "2017-02-01T00:15:00"
     assert (out / "rb20.png").stat().st_size > 10_000 and (out / "kpis.md").exists()
     assert not (out / "rb20.checkpoint.h5").exists()
 
@@ -65,3 +74,62 @@ def test_simulate_refuses_a_period_outside_the_weather(tmp_path, capsys):
     assert cli.main(["simulate", "--controller", "rb20", "--start", "12-31", "--days", "3",
                      "--out", str(tmp_path), "--quiet"]) == 2
     assert "the run needs weather from" in capsys.readouterr().err
+
+
+def test_simulate_resumes_keeps_and_reruns(tmp_path, capsys, monkeypatch):
+    from jbc.control import runner
+    from jbc.experiments import closed_loops
+
+    out = tmp_path / "run"
+    argv = SIMULATE + ["--out", str(out), "--quiet"]
+    save = runner._save_checkpoint
+    monkeypatch.setattr(closed_loops, "plot_closed_loop", lambda *args, **kwargs: None)  # figures: tested above
+
+    def save_then_stop(*args, **kwargs):  # Ctrl-C right after the first checkpoint (block 96 of 192)
+        save(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "_save_checkpoint", save_then_stop)
+    assert cli.main(argv) == 130 and (out / "rb20.checkpoint.h5").exists()
+    monkeypatch.setattr(runner, "_save_checkpoint", save)
+    capsys.readouterr()
+    assert cli.main(argv) == 0
+    assert capsys.readouterr().out.startswith("resuming RB 20 at block 96 of 192\n")
+    assert not (out / "rb20.checkpoint.h5").exists()
+    table = (out / "kpis.md").read_text()
+
+    def no_run(*args, **kwargs):
+        pytest.fail("a finished run with the same inputs ran again")
+
+    monkeypatch.setattr(closed_loops, "run_closed_loop", no_run)
+    assert cli.main(argv) == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f"RB 20: done, kept ({out / 'rb20.h5'}, the same inputs)\n") and table.strip() in text
+    assert (out / "kpis.md").read_text() == table
+
+    calls = []
+    monkeypatch.setattr(closed_loops, "run_closed_loop", lambda *a, **k: calls.append(k["n_blocks"]) or
+                        runner.run_closed_loop(*a, **k))  # replaces no_run
+    assert cli.main(argv + ["--force"]) == 0 and calls == [168]
+    assert "kept" not in capsys.readouterr().out
+    assert cli.main([*argv, "--seed", "1"]) == 0 and calls == [168, 168]
+    assert capsys.readouterr().out.startswith(f"RB 20: {out / 'rb20.h5'} is a run of other inputs (weather, "
+                                              "inputs_sha256); running it again\n")
+
+    # another process computes the same record (no object addresses in it), so a later jbc run keeps this one
+    with h5py.File(out / "rb20.h5") as f:
+        recorded = f["trajectory"].attrs["run"]
+    code = textwrap.dedent("""
+        import json, jax
+        jax.config.update("jax_enable_x64", True)
+        from jbc.control.rule_based import RULE_BASED
+        from jbc.control.runner import start_seconds
+        from jbc.experiments.closed_loops import _run_record
+        from jbc.sims.plant import JaxPlant
+        from jbc.sims.weather import synthetic_weather
+        w = synthetic_weather("barcelona", seed=1, years=1)
+        print(json.dumps(_run_record(RULE_BASED["rb20"], JaxPlant(), w, start_seconds("02-01", w), 168, 24,
+                                     "synthetic Barcelona seed 1")))
+    """)
+    fresh = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert json.loads(fresh) == json.loads(recorded)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import jax.numpy as jnp
 import numpy as np
@@ -74,7 +75,9 @@ def test_a_day_of_mpc_on_the_jax_plant(day):
 
 def test_until_the_past_fills_the_fallback_acts(weather):
     # the same run as `short` with its warm-up recorded (the plant's set-up is shared)
-    res = run_closed_loop(controller(), JaxPlant(), weather, start="2017-02-01 23:00", n_blocks=N_PAST + 12)
+    with pytest.warns(RuntimeWarning, match=r"3 of 16 recorded blocks fell back .* the first, at recorded block 0: "
+                                            r"observing the past: 1 of 4 blocks"):
+        res = run_closed_loop(controller(), JaxPlant(), weather, start="2017-02-01 23:00", n_blocks=N_PAST + 12)
     status = np.asarray(res.trajectory["status"])
     assert np.all(status[:N_PAST - 1] == Status.FALLBACK) and np.all(status[N_PAST:] == Status.OK)
 
@@ -82,7 +85,9 @@ def test_until_the_past_fills_the_fallback_acts(weather):
 def test_a_failing_qp_falls_back_to_the_previous_plan_and_the_loop_goes_on(weather):
     # each step solves 1-4 QPs (max_iter 4): failing calls 8-13 fail at least one step's first QP
     ctl = controller(backend=_FlakyBackend(fail=range(8, 14)))
-    res = short(ctl)
+    with pytest.warns(RuntimeWarning, match=r"recorded blocks fell back .* the first, at recorded block \d+: QP \d "
+                                            r"failed: injected failure"):
+        res = short(ctl)
     tr = res.trajectory
     status, solver = np.asarray(tr["status"]), np.asarray(tr["solver_status"])
     assert res.n_fallback >= 1 and np.sum(status == Status.OK) >= 6
@@ -106,16 +111,53 @@ def test_a_fallback_applies_the_previous_plan_shifted(weather):
     np.testing.assert_array_equal(np.asarray(new.plan[:-1]), np.asarray(plan[1:]))
 
 
-def test_a_solver_that_raises_falls_back(weather):
-    class Raising:
-        name = "raising"
+class _Raising:
+    """A QP backend that raises ``error`` (a numerical failure, or a bug)."""
 
-        def solve(self, qp):
-            raise RuntimeError("boom")
+    name = "raising"
 
-    res = short(controller(backend=Raising()))
+    def __init__(self, error):
+        self.error = error
+
+    def solve(self, qp):
+        raise self.error
+
+
+def _one_step(ctl):
+    """One step of ``ctl`` with its past filled: ``act``'s ``(u, state, info)``."""
+    from jbc.control.protocol import Forecast, Observation
+    from jbc.sims.interface import FORECAST_CHANNELS
+    from jbc.sims.plant import PLANT_CHANNELS
+
+    state = dataclasses.replace(ctl.init(), n_seen=jnp.asarray(N_PAST), observed=jnp.ones_like(ctl.init().observed))
+    fc = Forecast(jnp.tile(jnp.array([0.0, 6.0, 70.0, 0.0, 0.5]), (H, 1)), FORECAST_CHANNELS)
+    return ctl.act(state, Observation(jnp.asarray(np.full(len(PLANT_CHANNELS), 20.0)), PLANT_CHANNELS), fc)
+
+
+def test_a_solver_that_fails_numerically_falls_back_and_says_why(weather):
+    with pytest.warns(RuntimeWarning, match=r"12 of 12 recorded blocks fell back .* the first, at recorded block 0: "
+                                            r"the SQP raised LinAlgError: singular KKT"):
+        res = short(controller(backend=_Raising(np.linalg.LinAlgError("singular KKT"))))
     assert res.n_fallback == 12
     assert np.all(np.asarray(res.trajectory["solver_status"]) == Status.SOLVER_ERROR)
+    assert res.reasons["FALLBACK"] == (0, "the SQP raised LinAlgError: singular KKT")
+
+
+def test_a_bug_or_float32_inside_the_step_surfaces_from_act():
+    """Before, act turned every exception into a SOLVER_ERROR fallback: a bug (a TypeError in the solver) or
+    float64 switched off after the controller was built made every step fall back without a word."""
+    with pytest.raises(TypeError, match="a bug"):
+        _one_step(controller(backend=_Raising(TypeError("a bug"))))
+    import jax
+
+    ctl = controller()
+    jax.config.update("jax_enable_x64", False)
+    try:
+        with pytest.raises(ValueError, match="float64"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # JAX's own truncation warnings
+            _one_step(ctl)
+    finally:
+        jax.config.update("jax_enable_x64", True)
 
 
 def test_an_interrupted_run_resumes_to_identical_results(weather, tmp_path):

@@ -21,6 +21,10 @@ PUBLIC = {
         "CONTROL_STEP_S", "Episode", "FORECAST_CHANNELS", "JaxPlant", "Plant", "PlantParams", "PlantState",
         "default_params", "energyplus_params",
     ],
+    "jbc.data": [
+        "ENERGYM_COMMIT", "ENERGYM_FILES", "ENERGYM_REPOSITORY", "ENERGYM_URL", "ENV", "Source", "cache_dir", "data_dir",
+        "fetch", "path", "upgraded_name",
+    ],
     "jbc.sims.weather": ["BARCELONA", "Location", "Weather", "read_epw", "resample", "synthetic_weather", "write_epw"],
     "jbc.sims.energyplus": [
         "ENERGYPLUS_VERSION", "EnergyPlusError", "EnergyPlusPlant", "EnergyPlusWarning", "Idf", "IdfObject", "Mapping",

@@ -2,7 +2,10 @@
 
 Every block gets a fresh namespace and starts with JAX's default
 configuration (float64 off), so a block that needs float64 must turn it on
-itself; ``../shared`` paths point at the reference data.
+itself. No block downloads: those that read the paper's data files do so
+through `jbc.data.path`, and stop with its `FileNotFoundError` (run
+``jbc data fetch``) where the files are absent; the others run with no data
+folder at all.
 """
 
 from __future__ import annotations
@@ -12,15 +15,29 @@ import re
 import jax
 import pytest
 
+from jbc import data
 from jbc.sims.energyplus import energyplus_available
-from tests.conftest import ENERGYM, REPO, SHARED
+from tests.conftest import REPO
 
 BLOCKS = re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(), re.S)
+READS_DATA = "data.path("
 
 
 def _name(block: str) -> str:
     first = next((line for line in block.splitlines() if line.startswith(("from jbc", "import jbc"))), block[:30])
     return first.split(" import")[0].removeprefix("from ").strip()
+
+
+def _run(block: str) -> None:
+    exec(compile(block, "README.md", "exec"), {"__name__": "__readme__"})
+
+
+def _have_data() -> bool:
+    try:
+        data.path("ESP_Barcelona.081810_IWEC.epw")
+    except FileNotFoundError:
+        return False
+    return True
 
 
 @pytest.fixture
@@ -34,6 +51,8 @@ def default_precision():
 
 def test_readme_has_blocks():
     assert len(BLOCKS) >= 4
+    assert sum(READS_DATA in b for b in BLOCKS) >= 2  # the Data section's and the EnergyPlus one
+    assert not [b for b in BLOCKS if "shared" in b], "README blocks read data files through jbc.data.path only"
 
 
 def _param(i: int, block: str):
@@ -47,10 +66,22 @@ def _param(i: int, block: str):
 
 @pytest.mark.parametrize("block", [_param(i, b) for i, b in enumerate(BLOCKS)])
 def test_readme_block_runs_alone(block, default_precision, monkeypatch, tmp_path):
-    if "../shared" in block and not (ENERGYM / "ESP_Barcelona.081810_IWEC.epw").exists():
-        pytest.skip("this README block reads ../shared/energym; absent here")
     if "EnergyPlusPlant" in block and not energyplus_available():
         pytest.skip("this README block needs the optional EnergyPlus extra")
     monkeypatch.chdir(tmp_path)  # files the examples write land here
-    code = block.replace("../shared", str(SHARED))
-    exec(compile(code, "README.md", "exec"), {"__name__": "__readme__"})
+    if READS_DATA not in block:
+        monkeypatch.setenv(data.ENV, str(tmp_path / "no-data"))  # it must not need any
+    elif not _have_data():
+        with pytest.raises(FileNotFoundError, match="run `jbc data fetch`"):
+            _run(block)
+        return
+    _run(block)
+
+
+@pytest.mark.parametrize("block", [pytest.param(b, id=f"{i}-{_name(b)}") for i, b in enumerate(BLOCKS)
+                                   if READS_DATA in b])
+def test_readme_data_block_without_the_files_says_to_fetch(block, default_precision, monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv(data.ENV, str(tmp_path))  # an empty data folder
+    with pytest.raises(FileNotFoundError, match=r"IWEC\.epw: no such file in .*; run `jbc data fetch`"):
+        _run(block)

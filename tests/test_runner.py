@@ -3,6 +3,7 @@ where the plant cannot save its state), failures are data."""
 
 from __future__ import annotations
 
+import h5py
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -210,8 +211,10 @@ def test_checkpoint_resume_is_identical(setup, tmp_path, monkeypatch):
 
 def test_python_controller_failures_and_projection(setup):
     ctrl = PythonRB(fail_at={1 + WARM, 3 + WARM}, bad_tanks_at={5 + WARM, 6 + WARM})
-    with pytest.warns(RuntimeWarning, match="2 of .* blocks recorded Status.ERROR"):
+    with pytest.warns(RuntimeWarning, match=r"2 of .* blocks recorded Status.ERROR .*; the first, at recorded "
+                                            r"block 1: act raised RuntimeError: solver exploded"):
         res = run(ctrl, setup)
+    assert res.reasons == {"ERROR": (1, "act raised RuntimeError: solver exploded")}
     tr = res.trajectory
     status = np.asarray(tr["status"])
     assert list(np.flatnonzero(status == Status.ERROR)) == [1, 3]
@@ -229,10 +232,32 @@ def test_python_controller_failures_and_projection(setup):
     assert np.all(np.asarray(tr["solve_time_s"]) > 0)
 
 
+def test_a_nan_setpoint_reaching_the_jitted_plant_stops_the_run_at_its_chunk(setup, tmp_path):
+    """Under jit a NaN setpoint poisons the plant's block instead of raising: the runner checks each chunk's
+    values, names the first non-finite block and channel, and stops there with its checkpoint before that chunk
+    (not at the end of the run). The check follows every chunk of both paths; this plant's block is the jitted
+    JAX plant's, compiled once for the module."""
+    at = WARM + 3  # in the second chunk (blocks 4..7)
+    nan_plant = PythonPlant()
+    exact_advance = nan_plant.advance
+
+    def nan_advance(inputs, state, u_c, block):  # the plant's own loop turns sp_hp into NaN in block `at`
+        return exact_advance(inputs, state, jnp.asarray(u_c).at[8].set(jnp.nan) if block == at else u_c, block)
+
+    nan_plant.advance = nan_advance
+    path = tmp_path / "nan.h5"
+    with pytest.raises(ValueError, match=r"run_closed_loop: the Python plant returned sp_zone_1 = nan in block 6 of "
+                                         r"the run \(recorded block 3, ending 2017-02-01T02:00:00 local standard "
+                                         r"time; 75 of 75 recorded channels not finite\)"):
+        run(RULE_BASED["rb20"], setup, on=nan_plant, checkpoint=path)
+    with h5py.File(path) as f:
+        assert int(f.attrs["next_block"]) == EVERY  # the first chunk, all finite
+
+
 def test_ranges_only_admissible_set_keeps_rb_tanks():
     u = jnp.asarray([20.0] * 4 + [40.0] * 4 + [40.0])
     proj, moved = AdmissibleSet().project(u)
-    assert bool(moved) and float(proj[4]) == 35.0
+    assert bool(moved) and float(proj[4]) == 39.0 and float(proj[8]) == 44.0  # the nearest point: both move
     proj, moved = AdmissibleSet(tank_hp_margin_k=None).project(u)
     assert not bool(moved)
     proj, moved = AdmissibleSet().project(u.at[0].set(jnp.nan))

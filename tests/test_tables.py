@@ -70,3 +70,34 @@ def test_legend_refuses_an_unexplained_column():
         table_header("no table here")
     with pytest.raises(ValueError, match="AdmissibleSet or a label"):
         admissible_label(5.0)
+
+
+def test_the_ranges_note_is_a_whole_sentence():
+    from jbc.eval.tables import admissible_note
+
+    note = admissible_note("ranges")
+    assert note.endswith("degC), without the tank rule; the paper applied its rule-based controls this way")
+
+
+def comparison_row(slope):
+    return {"zone_mae_k": [0.1] * 8, "p_th_kw": 2.0, "p_th_ep_kw": 2.1, "p_th_rel": -0.05, "grid_kw": 3.0,
+            "grid_ep_kw": 3.1, "grid_rel": -0.03, "supply_mae_k": 0.4, "p_th_slope_kw_per_k": slope}
+
+
+def test_the_comparison_table_says_why_a_slope_is_missing():
+    from jbc.eval.plant_comparison import format_comparison_table
+
+    text = format_comparison_table({"rb20": comparison_row(float("nan")), "random": comparison_row(0.012)})
+    rows = {line.split("|")[1].strip(): line.split("|") for line in text.splitlines()[2:] if line.startswith("|")}
+    slope = table_header(text).index("slope (kW/K)") + 1
+    assert rows["rb20"][slope].strip() == "n/a" and rows["random"][slope].strip() == "0.012"
+    assert "nan" not in text
+    assert text.endswith("slope n/a: too few days for a slope (it is fitted to daily means and needs at least 3 "
+                         "whole days), or no spread in the daily outdoor temperature")
+    assert "slope n/a" not in format_comparison_table({"random": comparison_row(0.012)})
+
+
+def test_a_number_of_days_in_words():
+    from jbc.calendar import days_text
+
+    assert [days_text(d) for d in (1, 1.0, 0.5, 2, 59)] == ["1 day", "1 day", "0.5 days", "2 days", "59 days"]

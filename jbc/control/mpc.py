@@ -14,8 +14,17 @@ At each block the controller
    by one block (the last block repeated);
 3. applies the plan's first block. When the SQP fails, it applies the
    previous plan shifted, else (no plan yet) the rule-based fallback's
-   action, and records `Status.FALLBACK` with the solver's own status.
-   Until ``n_past`` blocks are observed it applies the fallback too.
+   action, and records `Status.FALLBACK` with the solver's own status and
+   message (`StepInfo.message`). Until ``n_past`` blocks are observed it
+   applies the fallback too.
+
+A missing sample (a non-finite model channel in the observation: a dropped
+sensor reading) is kept as missing: the predictor's state estimate skips or
+imputes it (`jbc.models.protocol`), the step solves as any other and records
+how many channels were missing (`StepInfo.n_missing`). What the SQP may
+raise as a numerical outcome (`SOLVER_FAILURES`) is a fallback; any other
+exception (a wrong shape or type, float64 switched off after the controller
+was built) is a bug to see and propagates from `act`.
 
 Each step records the predicted objective and, of the applied block, the
 predicted ``p_th``, ``p_el``, grid exchange, zone temperatures and the
@@ -42,20 +51,28 @@ from jbc.pytree import Struct
 from jbc.solvers.mpc_problem import MpcConfig, MpcProblem
 from jbc.solvers.sqp import SqpSettings, default_backend, default_controls, solve
 
-__all__ = ["MpcController", "MpcState"]
+__all__ = ["SOLVER_FAILURES", "MpcController", "MpcState"]
+
+#: What `jbc.solvers.sqp.solve` may raise as a solver outcome: numerical failures of its host-side
+#: arithmetic and linear algebra. The QP backends return their solvers' own failures (Clarabel's
+#: exceptions included) as data (`jbc.solvers.qp.QPBackend`); anything else is a bug or a misuse.
+SOLVER_FAILURES: tuple[type[BaseException], ...] = (ArithmeticError, np.linalg.LinAlgError)
 
 
 class MpcState(Struct):
-    """What the MPC carries from block to block (all arrays, so checkpoints hold it).
+    """What the MPC carries from block to block (all arrays, finite, so checkpoints hold it).
 
     Attributes:
-      past: the last ``n_past`` observed blocks ``[n_past, 21]`` (`MODEL_CHANNELS`), oldest first.
+      past: the last ``n_past`` observed blocks ``[n_past, 21]`` (`MODEL_CHANNELS`), oldest first;
+        0 where a sample was missing.
+      observed: ``[n_past, 21]`` bool, where ``past`` holds a sample.
       n_seen: blocks observed so far (int).
       plan: the last plan ``[H, 9]`` (degC).
       has_plan: whether ``plan`` is one (bool).
     """
 
     past: jax.Array
+    observed: jax.Array
     n_seen: jax.Array
     plan: jax.Array
     has_plan: jax.Array
@@ -127,7 +144,8 @@ class MpcController:
 
     def init(self) -> MpcState:
         dtype = jnp.result_type(float)
-        return MpcState(jnp.zeros((self.n_past, len(MODEL_CHANNELS)), dtype), jnp.asarray(0, jnp.int32),
+        shape = (self.n_past, len(MODEL_CHANNELS))
+        return MpcState(jnp.zeros(shape, dtype), jnp.zeros(shape, bool), jnp.asarray(0, jnp.int32),
                         jnp.asarray(default_controls(self.horizon), dtype), jnp.asarray(False))
 
     def problem(self, state, forecast: Forecast) -> MpcProblem:
@@ -145,40 +163,53 @@ class MpcController:
     def act(self, state: MpcState, observation: Observation, forecast: Forecast):
         tic = time.perf_counter()
         row = jnp.asarray(observation.values)[np.array([observation.channels.index(c) for c in MODEL_CHANNELS])]
-        past = jnp.concatenate([state.past[1:], row[None].astype(state.past.dtype)])
+        seen = jnp.isfinite(row)
+        past = jnp.concatenate([state.past[1:], jnp.where(seen, row, 0)[None].astype(state.past.dtype)])
+        observed = jnp.concatenate([state.observed[1:], seen[None]])
         n_seen = state.n_seen + 1
+        n_missing = jnp.sum(~seen).astype(jnp.int32)
         shifted = jnp.concatenate([state.plan[1:], state.plan[-1:]])
-        if int(n_seen) < self.n_past or forecast.horizon != self.horizon:
+        waiting = int(n_seen) < self.n_past
+        if waiting or forecast.horizon != self.horizon:
             u = self.fallback.act((), observation, forecast)[0]
+            message = (f"observing the past: {int(n_seen)} of {self.n_past} blocks" if waiting else
+                       f"the forecast has {forecast.horizon} blocks, expected the horizon {self.horizon}")
             info = StepInfo(status=jnp.asarray(Status.FALLBACK, jnp.int32),
                             solver_status=jnp.asarray(Status.SOLVER_ERROR, jnp.int32),
-                            solve_time_s=jnp.asarray(time.perf_counter() - tic))
-            return u, MpcState(past, n_seen, state.plan, state.has_plan), info
-        try:
-            if self.observes_plant:
-                x0 = self.predictor.observe(observation.state, observation.t_s)
-            else:
-                x0 = _init_state(self.predictor, past)
+                            solve_time_s=jnp.asarray(time.perf_counter() - tic), n_missing=n_missing,
+                            message=message)
+            return u, MpcState(past, observed, n_seen, state.plan, state.has_plan), info
+        sol, problem, solver_status, message = None, None, Status.SOLVER_ERROR, ""
+        if self.observes_plant:
+            x0 = self.predictor.observe(observation.state, observation.t_s)
+        else:  # NaN marks the missing samples for the predictor (jbc.models.protocol)
+            x0 = _init_state(self.predictor, jnp.where(observed, past, jnp.nan))
+        if not all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in jax.tree_util.tree_leaves(x0)):
+            message = "the predictor's state estimate is not finite"
+        else:
             problem = self.problem(x0, forecast)
-            sol = solve(problem, np.asarray(shifted) if bool(state.has_plan) else None, settings=self.settings)
-            solver_status, ok = sol.status, sol.status.ok
-        except Exception:  # noqa: BLE001 - a solver failure never stops the closed loop: fall back
-            sol, solver_status, ok = None, Status.SOLVER_ERROR, False
-        if ok:
+            try:
+                sol = solve(problem, np.asarray(shifted) if bool(state.has_plan) else None, settings=self.settings)
+                solver_status, message = sol.status, sol.message
+            except SOLVER_FAILURES as err:  # a numerical failure is a solver outcome: fall back
+                message = f"the SQP raised {type(err).__name__}: {err}"
+        if sol is not None and sol.status.ok:
             plan = jnp.asarray(sol.u_c, state.plan.dtype)
             info = StepInfo(status=jnp.asarray(Status.OK, jnp.int32), iterations=jnp.asarray(sol.iterations, jnp.int32),
                             objective=jnp.asarray(sol.objective), solver_status=jnp.asarray(sol.status, jnp.int32),
                             predicted_p_th=jnp.asarray(sol.z[0, 0]), predicted_p_grid=jnp.asarray(sol.p_grid[0]),
                             predicted_p_el=jnp.asarray(sol.z[0, 0] + forecast["p_other"][0]),
-                            predicted_t_zone=jnp.asarray(sol.y[0]), support=self._support(problem, sol))
-            new = MpcState(past, n_seen, plan, jnp.asarray(True))
+                            predicted_t_zone=jnp.asarray(sol.y[0]), support=self._support(problem, sol),
+                            n_missing=n_missing, message=message)
+            new = MpcState(past, observed, n_seen, plan, jnp.asarray(True))
             u = plan[0]
         else:
             have = bool(state.has_plan)
             u = shifted[0] if have else self.fallback.act((), observation, forecast)[0]
             info = StepInfo(status=jnp.asarray(Status.FALLBACK, jnp.int32),
                             iterations=jnp.asarray(sol.iterations if sol is not None else 0, jnp.int32),
-                            solver_status=jnp.asarray(solver_status, jnp.int32))
-            new = MpcState(past, n_seen, shifted if have else state.plan, state.has_plan)
+                            solver_status=jnp.asarray(solver_status, jnp.int32), n_missing=n_missing,
+                            message=message)
+            new = MpcState(past, observed, n_seen, shifted if have else state.plan, state.has_plan)
         info = info.replace(solve_time_s=jnp.asarray(time.perf_counter() - tic))
         return u, new, info

@@ -46,6 +46,12 @@ class StepInfo(Struct):
       predicted_t_zone: the zone temperatures ``[8]`` it predicted at this block's end (degC; 0 if none).
       support: its model's support of this block's inputs and predicted outputs
         (`jbc.models.protocol.SupportedPredictor`: LSS-NL's kernel density, >= 0; -1 where the model has none).
+      n_missing: its model's channels (`jbc.models.protocol.MODEL_CHANNELS`) that were missing
+        (non-finite) in the observation it read, which the model skips or imputes (`jbc.models.protocol`);
+        0 if none (int).
+      message: what happened, in words (static, so not in the numeric records `INFO_CHANNELS`; the
+        runner keeps the first of each non-OK status, `jbc.control.runner.ClosedLoopResult.reasons`).
+        "" where the controller says nothing (inside ``jit`` it must be the same every step).
     """
 
     status: jax.Array = field(default_factory=lambda: jnp.asarray(Status.OK, jnp.int32))
@@ -58,18 +64,25 @@ class StepInfo(Struct):
     predicted_p_el: jax.Array = field(default_factory=lambda: jnp.asarray(0.0))
     predicted_t_zone: jax.Array = field(default_factory=lambda: jnp.zeros(N_ZONES))
     support: jax.Array = field(default_factory=lambda: jnp.asarray(-1.0))
+    n_missing: jax.Array = field(default_factory=lambda: jnp.asarray(0, jnp.int32))
+    message: str = field(default="", metadata=dict(static=True))
+
+
+def _numeric_fields(info) -> tuple:
+    """`StepInfo`'s array fields (its static ``message`` is text)."""
+    return tuple(f for f in dataclasses.fields(info) if not f.metadata.get("static", False))
 
 
 #: the per-step records' columns: each scalar `StepInfo` field by its name, a vector field ``v [n]`` as
 #: ``v_1 .. v_n`` (``predicted_t_zone_1..8``)
-INFO_CHANNELS = tuple(name for f in dataclasses.fields(StepInfo)
+INFO_CHANNELS = tuple(name for f in _numeric_fields(StepInfo)
                       for n in [int(jnp.size(f.default_factory()))]
                       for name in ([f.name] if n == 1 else [f"{f.name}_{i + 1}" for i in range(n)]))
 
 
 def info_row(info: StepInfo, dtype) -> jax.Array:
     """``info`` as one row ``[len(INFO_CHANNELS)]`` of ``dtype`` (pure JAX)."""
-    return jnp.concatenate([jnp.ravel(jnp.asarray(getattr(info, f.name), dtype)) for f in dataclasses.fields(info)])
+    return jnp.concatenate([jnp.ravel(jnp.asarray(getattr(info, f.name), dtype)) for f in _numeric_fields(info)])
 
 
 class Observation(Struct):

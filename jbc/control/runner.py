@@ -18,13 +18,21 @@ the controller, with one jitted plant block per step for a jittable
 plant. A controller that raises, or returns anything but 9 finite
 setpoints, never stops the run and never reaches the plant: its step is
 recorded as `Status.ERROR`, the safe action is applied, and the run ends
-with a warning that counts such blocks. Every ``checkpoint_every``
-blocks the state is written to an HDF5 checkpoint (atomically); a run
-started again with the same arguments resumes from it and ends with
-identical results. A plant whose state lives outside Python (EnergyPlus')
+with a warning that counts such blocks and gives the first one's reason;
+so it does for recorded blocks where the controller fell back
+(`Status.FALLBACK`), and `ClosedLoopResult.reasons` keeps both reasons.
+Every ``checkpoint_every`` blocks the state is written to an HDF5
+checkpoint (atomically); a run started again with the same arguments
+resumes from it and ends with identical results. A plant whose state lives outside Python (EnergyPlus')
 resumes by replay: it is started again and driven through the recorded
 actions, each block checked against the recorded values, and the
 controller goes on from its saved state.
+
+A plant that returns a non-finite value stops the run with a
+``ValueError`` naming the block and the channel: each chunk's values are
+checked on the host between chunks (inside the scan nothing can raise),
+before its checkpoint is written. A run in float32 (``jax_enable_x64``
+off) warns once, and `ClosedLoopResult.precision` records its precision.
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import json
 import time
 import warnings
 from dataclasses import dataclass
@@ -55,13 +64,13 @@ from jbc.sims.plant.jax_plant import as_weather
 
 CHECKPOINT_FORMAT = "jbc.closed_loop_checkpoint"
 #: 3: checksummed arrays (jbc._hdf5.write_array); 4: the per-step records solver_status, predicted_p_th and
-#: predicted_p_grid; 5: predicted_p_el, predicted_t_zone_1..8 and support (older checkpoints hold fewer
-#: columns and are refused)
-CHECKPOINT_VERSION = 5
+#: predicted_p_grid; 5: predicted_p_el, predicted_t_zone_1..8 and support; 6: n_missing, and the first
+#: reason of each non-OK status (attribute ``reasons``) (older checkpoints hold fewer columns and are refused)
+CHECKPOINT_VERSION = 6
 RUN_CHANNELS = INFO_CHANNELS + ("projected",)
 RUN_UNITS = {"status": "-", "solve_time_s": "s", "iterations": "-", "objective": "-", "solver_status": "-",
              "predicted_p_th": "kW", "predicted_p_grid": "kW", "predicted_p_el": "kW", "support": "-",
-             "projected": "-"} | {f"predicted_t_zone_{i}": "degC" for i in range(1, 9)}
+             "n_missing": "-", "projected": "-"} | {f"predicted_t_zone_{i}": "degC" for i in range(1, 9)}
 
 
 @dataclass(frozen=True)
@@ -78,6 +87,10 @@ class ClosedLoopResult:
         for a plant that keeps its state elsewhere).
       wall_s: wall time of the (last) call, seconds.
       admissible: the `AdmissibleSet` the actions were projected onto.
+      reasons: ``{status name: (block, message)}``: the first recorded block (the trajectory's row) of
+        each non-OK status, and for ``ERROR`` the first of the run (negative: in the warm-up), with what
+        the controller said (`StepInfo.message`; a raising controller's exception), or where it said
+        nothing (inside ``lax.scan``) the recorded status codes' messages.
     """
 
     trajectory: Trajectory
@@ -87,6 +100,12 @@ class ClosedLoopResult:
     controller_state: Any
     wall_s: float
     admissible: AdmissibleSet = AdmissibleSet()
+    reasons: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def precision(self) -> str:
+        """The floating type the run computed in, ``"float64"`` or ``"float32"`` (its trajectory's dtype)."""
+        return np.dtype(self.trajectory.values.dtype).name
 
 
 def block_step(controller: Controller, plant: Plant, admissible: AdmissibleSet, inputs, forecast, carry, b):
@@ -184,11 +203,11 @@ def _fingerprint(*trees, extra: str) -> str:
 
 
 def _save_checkpoint(path: Path, fingerprint: str, next_block: int, carry, rows_values, rows_info,
-                     complete: bool) -> None:
+                     complete: bool, reasons: dict | None = None) -> None:
     # every array with its checksum; "values" also covers next_block and complete (`jbc._hdf5.write_array`)
     with atomic_write(path) as f:
         f.attrs.update(format=CHECKPOINT_FORMAT, format_version=CHECKPOINT_VERSION, fingerprint=fingerprint,
-                       next_block=next_block, complete=complete)
+                       next_block=next_block, complete=complete, reasons=json.dumps(reasons or {}))
         write_array(f, "values", np.asarray(rows_values),
                     bound=f"next_block={int(next_block)}|complete={bool(complete)}")
         write_array(f, "info", np.asarray(rows_info))
@@ -198,9 +217,9 @@ def _save_checkpoint(path: Path, fingerprint: str, next_block: int, carry, rows_
 
 
 def _load_checkpoint(path: Path, fingerprint: str, carry_template):
-    """``(next_block, carry, values, info, complete)`` of a checkpoint of this run.
+    """``(next_block, carry, values, info, complete, reasons)`` of a checkpoint of this run.
 
-    Checked: the format version (5: older ones hold fewer records), the
+    Checked: the format version (6: older ones hold fewer records), the
     run's fingerprint, every array's checksum, the rows against
     ``next_block``, and each carry leaf's shape against ``carry_template``
     and its values finite (NaN only where the template has NaN).
@@ -217,6 +236,7 @@ def _load_checkpoint(path: Path, fingerprint: str, carry_template):
                              "period differ); delete it or choose another path")
         try:
             next_block, complete = int(f.attrs["next_block"]), bool(f.attrs["complete"])
+            reasons = {k: (int(b), str(m)) for k, (b, m) in json.loads(f.attrs["reasons"]).items()}
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"{where}: a missing or damaged attribute ({err}); delete it to start again") from None
         values = read_array(f, "values", where, bound=f"next_block={next_block}|complete={complete}")
@@ -240,7 +260,7 @@ def _load_checkpoint(path: Path, fingerprint: str, carry_template):
             if np.issubdtype(a.dtype, np.inexact) and not (np.isfinite(a) | np.isnan(np.asarray(t))).all():
                 raise ValueError(f"{where}: array 'carry/{i}' holds NaN or inf (the run's state); the file is damaged")
             loaded.append(jnp.asarray(a, dtype=t.dtype))
-    return next_block, jax.tree_util.tree_unflatten(treedef, loaded), values, info, complete
+    return next_block, jax.tree_util.tree_unflatten(treedef, loaded), values, info, complete, reasons
 
 
 def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_blocks: int, warmup_blocks: int = 0,
@@ -276,7 +296,14 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
 
     Raises:
       ValueError: a bad argument (named), weather that does not cover the
-        run, a checkpoint of another run or for a plant that cannot resume.
+        run, a checkpoint of another run or for a plant that cannot resume,
+        or a plant that returned a non-finite value (checked after each
+        chunk: the message names the block and the channel, and the
+        checkpoint keeps the blocks before that chunk).
+
+    Warns:
+      RuntimeWarning: the run computes in float32 (``jax_enable_x64`` off),
+        once per run; the result's `ClosedLoopResult.precision` records it.
     """
     n_blocks = check_int("n_blocks", n_blocks, 1, where="run_closed_loop")
     warmup_blocks = check_int("warmup_blocks", warmup_blocks, 0, where="run_closed_loop")
@@ -293,6 +320,8 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
                          f"{plant.name} cannot run inside lax.scan (both must be jittable)")
     w = as_weather(weather)
     t_start = start_seconds(start, w)
+    if jnp.result_type(float) != jnp.float64:
+        warnings.warn(FLOAT32_WARNING, RuntimeWarning, stacklevel=2)
     total = warmup_blocks + n_blocks
     t_run = t_start - warmup_blocks * CONTROL_STEP_S
     horizon = int(controller.horizon)
@@ -304,7 +333,7 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
         episode = plant.reset(weather, t_run, total, horizon=horizon, u_warmup=u_warmup)
         _check_forecast(episode, total + horizon, plant.name)
         carry = initial_carry(controller, episode)
-        b, values_rows, info_rows = 0, [], []
+        b, values_rows, info_rows, reasons = 0, [], [], {}
         advance = _advance_jit if plant.jittable else (lambda p, *args: p.advance(*args))
         ckpt = Path(checkpoint) if checkpoint is not None else None
         if ckpt is not None:
@@ -319,7 +348,7 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
                                              f"{warmup_blocks}|{checkpoint_every}|{admissible}|{use_scan}|{t_run}|"
                                              f"{text}{about}")
             if ckpt.exists():
-                b, carry, v, i, _ = _load_checkpoint(ckpt, fingerprint, carry)
+                b, carry, v, i, _, reasons = _load_checkpoint(ckpt, fingerprint, carry)
                 values_rows, info_rows = list(v), list(i)
                 if not plant.resumable and b < total:
                     bar.note(f"replaying {b} recorded blocks")
@@ -340,29 +369,110 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
                 infos[:, INFO_CHANNELS.index("solve_time_s")] = (time.perf_counter() - t0) / n
                 values_rows.extend(np.asarray(vals))
                 info_rows.extend(infos)
+                for j in np.flatnonzero(infos[:, _STATUS] != Status.OK):  # no messages inside the scan
+                    _note_reason(reasons, infos[j], b + int(j), warmup_blocks)
                 bar.update(n)
             else:
                 for k in range(b, b + n):
-                    carry, (vals, row) = _python_block(controller, plant, admissible, episode, carry, k, advance)
+                    carry, (vals, row), message = _python_block(controller, plant, admissible, episode, carry, k,
+                                                                advance)
                     values_rows.append(np.asarray(vals))
                     info_rows.append(row)
+                    _note_reason(reasons, row, k, warmup_blocks, message)
                     running.add(values_rows[-1], row, recorded=k >= warmup_blocks)
                     bar.update(1)
                     bar.note(running.text())
+            _check_finite_chunk(plant, values_rows[b:b + n], b, warmup_blocks, t_run, episode.utc_offset_h)
             b += n
             if ckpt is not None:
-                _save_checkpoint(ckpt, fingerprint, b, carry, values_rows, info_rows, complete=b >= total)
+                _save_checkpoint(ckpt, fingerprint, b, carry, values_rows, info_rows, complete=b >= total,
+                                 reasons=reasons)
     finally:
         bar.close()
     wall = time.perf_counter() - tic
     rec = slice(warmup_blocks, total)
     result = _result(np.asarray(values_rows)[rec], np.asarray(info_rows)[rec], t_start + CONTROL_STEP_S,
-                     episode.utc_offset_h, plant.recorded_channels, carry[0], carry[1], wall, admissible)
-    n_error = Status.describe(np.asarray(info_rows)[:, INFO_CHANNELS.index("status")])["ERROR"]
+                     episode.utc_offset_h, plant.recorded_channels, carry[0], carry[1], wall, admissible, reasons)
+    # errors count over the whole run (a broken controller shows in its warm-up too); fallbacks over the
+    # recorded blocks (an MPC falls back by design while its warm-up fills its past)
+    status = np.asarray(info_rows)[:, _STATUS]
+    name = getattr(controller, "name", type(controller).__name__)
+    n_error, n_fallback = int(np.sum(status == Status.ERROR)), int(np.sum(status[rec] == Status.FALLBACK))
     if n_error:
-        warnings.warn(f"run_closed_loop: {getattr(controller, 'name', type(controller).__name__)}: {n_error} of "
-                      f"{total} blocks recorded Status.ERROR ({Status.ERROR.message})", RuntimeWarning, stacklevel=2)
+        warnings.warn(f"run_closed_loop: {name}: {n_error} of {total} blocks recorded Status.ERROR "
+                      f"({Status.ERROR.message}); {_first_reason(reasons, Status.ERROR, warmup_blocks)}",
+                      RuntimeWarning, stacklevel=2)
+    if n_fallback:
+        warnings.warn(f"run_closed_loop: {name}: {n_fallback} of {n_blocks} recorded blocks fell back "
+                      f"(Status.FALLBACK: {Status.FALLBACK.message}); "
+                      f"{_first_reason(reasons, Status.FALLBACK, warmup_blocks)}", RuntimeWarning, stacklevel=2)
     return result
+
+
+_STATUS, _SOLVER_STATUS = INFO_CHANNELS.index("status"), INFO_CHANNELS.index("solver_status")
+
+
+def _status_of(code) -> Status | None:
+    try:
+        return Status(int(code))
+    except ValueError:  # a code of a controller outside jbc
+        return None
+
+
+def _note_reason(reasons: dict, row, k: int, warmup_blocks: int, message: str = "") -> None:
+    """Keep in ``reasons`` the first block ``k`` of the run of a non-OK status in ``row`` (`RUN_CHANNELS`).
+
+    ``ERROR`` counts from the run's first block, other statuses from the first recorded one (as the run's
+    warnings count them); the block is kept as the trajectory's row (negative in the warm-up). Without the
+    controller's ``message``, the recorded codes say what they can.
+    """
+    status = _status_of(row[_STATUS])
+    name = status.name if status is not None else f"status {int(row[_STATUS])}"
+    if status == Status.OK or name in reasons or (status != Status.ERROR and k < warmup_blocks):
+        return
+    if not message:
+        solver = _status_of(row[_SOLVER_STATUS])
+        message = (f"solver status {solver.name}: {solver.message}" if status == Status.FALLBACK and solver
+                   else status.message if status is not None else "no message")
+    reasons[name] = (k - warmup_blocks, message)
+
+
+def _first_reason(reasons: dict, status: Status, warmup_blocks: int) -> str:
+    """``reasons``' entry for ``status`` in words."""
+    if status.name not in reasons:
+        return "the first one's reason is not recorded"
+    b, message = reasons[status.name]
+    where = f"recorded block {b}" if b >= 0 else f"warm-up block {warmup_blocks + b} of {warmup_blocks}"
+    return f"the first, at {where}: {message}"
+
+
+#: What a closed loop in float32 warns, once per run (one text, so Python's default filter shows it once per caller).
+FLOAT32_WARNING = ("run_closed_loop: the closed loop runs in float32 (jax_enable_x64 is off), so its results differ "
+                   "from a float64 run (on the JAX plant by up to about 1 % in the KPIs over days: its hysteresis "
+                   "switches at other steps); ClosedLoopResult.precision records it; for the paper's numbers enable "
+                   "float64 (jax.config.update('jax_enable_x64', True) in your entry point)")
+
+
+def _check_finite_chunk(plant: Plant, rows, b0: int, warmup_blocks: int, t_run: float, utc_offset_h: float) -> None:
+    """Raise ``ValueError`` naming the first block and channel where a chunk's recorded values are not finite.
+
+    ``rows``: the chunk's values (``[n, len(plant.channels)]``, blocks ``b0 ..``). Host-side, between jitted
+    chunks: inside the scan nothing can raise, and a plant gone non-finite stays so for the rest of the run.
+    """
+    v = np.asarray(rows)
+    cols = [plant.channels.index(c) for c in plant.recorded_channels]  # the others are NaN by design
+    bad = ~np.isfinite(v[:, cols])
+    if not bad.any():
+        return
+    i, j = (int(x) for x in np.argwhere(bad)[0])
+    k = b0 + i
+    where = (f"recorded block {k - warmup_blocks}" if k >= warmup_blocks
+             else f"warm-up block {k} of {warmup_blocks}")
+    end = calendar.to_datetime64(t_run + (k + 1) * CONTROL_STEP_S, utc_offset_h)
+    raise ValueError(f"run_closed_loop: the {plant.name} returned {plant.recorded_channels[j]} = {v[i, cols[j]]} "
+                     f"in block {k} of the run ({where}, ending {end} local standard time; {int(bad[i].sum())} of "
+                     f"{len(cols)} recorded channels not finite) after finite setpoints: a non-finite value inside "
+                     "the plant (a setpoint, parameter or state); the run stops here")
 
 
 #: replayed values must match the recorded ones to this (relative and absolute): a deterministic plant repeats
@@ -448,23 +558,35 @@ def start_seconds(start, w) -> float:
 def _python_act(controller, admissible, cstate, obs, forecast):
     """Call a controller from Python; a raising controller falls back to `SAFE_ACTION`, never stops the run.
 
-    Returns the projected action, the new controller state and the info row (`RUN_CHANNELS`).
+    Any exception is caught, a bug in the controller's code included: the run cannot tell a bug from a
+    controller's own failure, a long run keeps its other blocks, and the block is recorded as
+    `Status.ERROR` with the exception as its message, which the run's warning repeats.
+
+    Returns the projected action, the new controller state, the info row (`RUN_CHANNELS`) and the
+    step's message (`StepInfo.message`, or the exception).
     """
     dtype = jnp.asarray(obs.values).dtype
     tic = time.perf_counter()
     try:
         u, cstate_new, info = controller.act(cstate, obs, forecast)
+        said = info.status
         with warnings.catch_warnings():  # counted once at the end of the run
             warnings.simplefilter("ignore", RuntimeWarning)
-            u, info = checked_action(u, info, dtype)
-    except Exception:  # noqa: BLE001 - recorded as Status.ERROR; the loop must go on
+            u_raw, (u, info) = u, checked_action(u, info, dtype)
+        message = info.message
+        if int(info.status) == Status.ERROR and int(said) != Status.ERROR:
+            shape = list(np.shape(u_raw))
+            message = (f"act returned an action of shape {shape}, expected [{len(CONTROLS)}]"
+                       if shape != [len(CONTROLS)] else "act returned non-finite setpoints")
+    except Exception as err:  # noqa: BLE001 - recorded as Status.ERROR with its message; the loop must go on
         u, cstate_new = jnp.asarray(SAFE_ACTION, dtype), cstate
         info = StepInfo(status=jnp.asarray(Status.ERROR, jnp.int32))
+        message = f"act raised {type(err).__name__}: {err}"
     if float(info.solve_time_s) == 0.0:
         info = dataclasses.replace(info, solve_time_s=jnp.asarray(time.perf_counter() - tic))
     u_applied, moved = admissible.project(u)
     row = np.append(np.asarray(info_row(info, jnp.result_type(float))), float(moved))
-    return u_applied, cstate_new, row
+    return u_applied, cstate_new, row, message
 
 
 def _python_block(controller, plant, admissible, episode: Episode, carry, b, advance):
@@ -472,13 +594,13 @@ def _python_block(controller, plant, admissible, episode: Episode, carry, b, adv
     pstate, cstate, obs_values, t_obs = carry
     forecast = Forecast(episode.forecast[b:b + int(controller.horizon)], FORECAST_CHANNELS)
     obs = Observation(jnp.asarray(obs_values), plant.channels, jnp.asarray(t_obs), pstate)
-    u_applied, cstate_new, row = _python_act(controller, admissible, cstate, obs, forecast)
+    u_applied, cstate_new, row, message = _python_act(controller, admissible, cstate, obs, forecast)
     pstate, values = advance(plant, episode.inputs, pstate, u_applied, b)
-    return (pstate, cstate_new, values, t_obs + CONTROL_STEP_S), (values, row)
+    return (pstate, cstate_new, values, t_obs + CONTROL_STEP_S), (values, row), message
 
 
 def _result(values, info, start_s, utc_offset_h, channels, plant_state, controller_state,
-            wall_s, admissible) -> ClosedLoopResult:
+            wall_s, admissible, reasons=None) -> ClosedLoopResult:
     """The `ClosedLoopResult` of recorded rows.
 
     ``values`` has the columns `PLANT_CHANNELS`, of which ``channels`` are kept; ``info`` has `RUN_CHANNELS`.
@@ -490,4 +612,4 @@ def _result(values, info, start_s, utc_offset_h, channels, plant_state, controll
                       tuple(units[n] for n in names), start_s, CONTROL_STEP_S, utc_offset_h)
     status = info[:, INFO_CHANNELS.index("status")]
     return ClosedLoopResult(traj, int(info[:, -1].sum()), int((status != Status.OK).sum()), plant_state,
-                            controller_state, wall_s, admissible)
+                            controller_state, wall_s, admissible, dict(reasons or {}))

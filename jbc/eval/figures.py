@@ -19,7 +19,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from jbc import signals
+from jbc import calendar, signals
 from jbc.eval.kpi import COMFORT_BAND_C, ControlKPIs
 from jbc.signals import Trajectory
 
@@ -152,7 +152,7 @@ def plot_closed_loop(traj: Trajectory, path, *, title: str = "", supply_channel:
     _panels(axes[:, 0], traj, slice(None), per_hour, supply_channel)
     _panels(axes[:, 1], traj, slice(0, zoom), per_hour, supply_channel)
     axes[0, 0].set_title("whole run")
-    axes[0, 1].set_title(f"first {zoom_days:g} days")
+    axes[0, 1].set_title(f"first {calendar.days_text(zoom * traj.step_s / 86400)}")  # the run may be shorter
     for row in range(3):
         axes[row, 1].legend(fontsize=7, loc="upper right")
     for ax in axes[-1]:

@@ -9,13 +9,15 @@ of one model run in one vmapped, jitted call. For ``N`` predictions,
 
 with temperatures pooled over the 8 zones (degC) and power ``p_th`` in kW
 (points where both are 0 count as 0 in sMRAE). A NaN in a prediction
-makes both of its errors NaN: a broken model is never scored as perfect.
+makes both of its errors NaN: a broken model is never scored as perfect,
+and `forecast_errors` warns with the count of such samples.
 """
 
 from __future__ import annotations
 
 import collections
 import functools
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -97,17 +99,39 @@ def forecast_windows(model: Predictor, traj, m: int, *, n_past: int = 96):
 
 
 def forecast_errors(model: Predictor, traj, m: int, *, n_past: int = 96) -> ForecastErrors:
-    """MAE and sMRAE of temperatures and power over all windows of ``m`` steps."""
+    """MAE and sMRAE of temperatures and power over all windows of ``m`` steps.
+
+    Warns:
+      RuntimeWarning: some predicted (or observed) samples are not finite,
+        with their count; the errors they enter are NaN.
+    """
+    return _errors(model, traj, m, n_past, "forecast_errors")
+
+
+def _errors(model: Predictor, traj, m: int, n_past: int, who: str) -> ForecastErrors:
+    """`forecast_errors`, its warning from ``who`` (called from the public function's own body)."""
     y_hat, z_hat, y, z = forecast_windows(model, traj, m, n_past=n_past)
+    bad_t, bad_p = (int(np.sum(~(np.isfinite(a) & np.isfinite(b)))) for a, b in ((y_hat, y), (z_hat, z)))
+    if bad_t or bad_p:
+        warnings.warn(f"{who}: {bad_t} of {y_hat.size} zone-temperature and {bad_p} of {z_hat.size} p_th samples "
+                      f"of the {m}-step windows are not finite (NaN or inf); the MAE and sMRAE they enter are NaN",
+                      RuntimeWarning, stacklevel=3)
     return ForecastErrors(mae_t=float(np.mean(np.abs(y_hat - y))), mae_p=float(np.mean(np.abs(z_hat - z))),
                           smrae_t=float(smrae(y_hat, y)), smrae_p=float(smrae(z_hat, z)),
                           t_errors=(y_hat - y).reshape(-1), p_errors=(z_hat - z).reshape(-1))
 
 
 def evaluate_models(models: dict[str, Predictor], traj, *, windows: dict = WINDOWS, n_past: int = 96) -> dict:
-    """``{model name: {window name: ForecastErrors}}`` for each model and window length."""
-    return {name: {w: forecast_errors(mdl, traj, m, n_past=n_past) for w, m in windows.items()}
-            for name, mdl in models.items()}
+    """``{model name: {window name: ForecastErrors}}`` for each model and window length.
+
+    Warns as `forecast_errors` does, naming the model.
+    """
+    results = {}
+    for name, mdl in models.items():  # loops, not comprehensions: the warnings point at the caller
+        results[name] = {}
+        for w, m in windows.items():
+            results[name][w] = _errors(mdl, traj, m, n_past, f"evaluate_models: {name}")
+    return results
 
 
 def format_forecast_table(results: dict, window: str, *, title: str | None = None, reference: dict | None = None) -> str:

@@ -16,18 +16,24 @@ def format_comparison_table(rows: dict, *, title: str = "") -> str:
 
     ``slope`` is the daily thermal-power error against the daily mean
     outdoor temperature (kW/K; 0 where the candidate's error does not
-    depend on the weather).
+    depend on the weather); ``n/a``, with a line under the table saying
+    why, where there is none (`jbc.sims.plant.fidelity.daily_error_slope`).
     """
     header = (["controls"] + [f"MAE z{j} (K)" for j in range(1, 9)]
               + ["P_th JAX / E+ (kW)", "P_th err (%)", "slope (kW/K)", "grid JAX / E+ (kW)", "grid err (%)",
                  "supply MAE (K)"])
     body = []
     for name, m in rows.items():
+        slope = float(m.get("p_th_slope_kw_per_k", float("nan")))
         body.append([name] + [float(x) for x in m["zone_mae_k"]]
                     + [f"{m['p_th_kw']:.2f} / {m['p_th_ep_kw']:.2f}", 100 * m["p_th_rel"],
-                       m.get("p_th_slope_kw_per_k", float("nan")),
+                       slope if np.isfinite(slope) else "n/a",
                        f"{m['grid_kw']:.2f} / {m['grid_ep_kw']:.2f}", 100 * m["grid_rel"], m["supply_mae_k"]])
-    return format_table(header, body, digits=[0] + [2] * 8 + [0, 1, 3, 0, 1, 2], title=title)
+    table = format_table(header, body, digits=[0] + [2] * 8 + [0, 1, 3, 0, 1, 2], title=title)
+    if any(row[header.index("slope (kW/K)")] == "n/a" for row in body):
+        table += ("\n\nslope n/a: too few days for a slope (it is fitted to daily means and needs at least 3 whole "
+                  "days), or no spread in the daily outdoor temperature")
+    return table
 
 
 _BOOK_LABELS = {"q_hp": "heat pump to the loop", "p_hp": "compressor electricity", "q_hp_source": "source side",

@@ -113,7 +113,7 @@ def admissible_note(label: str) -> str:
     """What the set named by `admissible_label`'s ``label`` does (one legend line)."""
     ranges = f"each setpoint clipped to its range ({_ranges_text()})"
     if label == "ranges":
-        return f"- {label}: {ranges}; the paper applied its rule-based controls so"
+        return f"- {label}: {ranges}, without the tank rule; the paper applied its rule-based controls this way"
     if label.startswith("ranges + tank rule ("):
         m = label[len("ranges + tank rule ("):].split(" ")[0]
         return f"- {label}: {ranges}, and each sp_tank_i lowered to sp_hp - {m} K where above it"

@@ -20,12 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
+from jbc._limits import n4sid_max_order, n4sid_min_points
 from jbc.eval.forecast import ForecastErrors, evaluate_models
 from jbc.experiments import datasets
 from jbc.models.files import load_model
 from jbc.models.lss_nl import LssNl, fit_lss_nl, save_lss_nl
 from jbc.models.n4sid import N4sidInfo
-from jbc.signals import Trajectory
+from jbc.signals import MODEL_INPUTS, OUTPUTS, Trajectory
 from jbc.sims.interface import Plant
 
 __all__ = ["Identified", "PAPER_ENCDEC", "PAPER_LSSNL", "TrainedFiles", "evaluate_files", "identify_lss_nl",
@@ -73,7 +74,20 @@ def identify_lss_nl(points: int, seed: int, *, out: str | Path, plant: Plant | N
       weather: a `Weather` or EPW path instead of the seeded synthetic default.
       order, block_rows, gamma, alpha, center_targets: `jbc.models.fit_lss_nl`'s.
       progress: a progress bar over data generation.
+
+    Raises:
+      ValueError: ``points`` too few for N4SID at ``block_rows`` (`jbc._limits.n4sid_min_points`) or
+        ``order`` too large for it, before any data are made; a bad argument (named).
     """
+    most = n4sid_max_order(block_rows, len(OUTPUTS))
+    if not 1 <= order <= most:
+        raise ValueError(f"identify_lss_nl: order: expected 1 to {most} states for block_rows={block_rows} "
+                         f"({len(OUTPUTS)} outputs x (block_rows - 1)), got {order!r}")
+    least = n4sid_min_points(order, block_rows, len(MODEL_INPUTS))
+    if points < least:
+        raise ValueError(f"identify_lss_nl: points: expected at least {least} for order={order} and "
+                         f"block_rows={block_rows} (N4SID needs ({len(MODEL_INPUTS)} inputs + 2) x block_rows + "
+                         f"order - 1), got {points!r}")
     traj, meta = datasets.lssnl_training_set(points, seed, weather=weather, plant=plant, progress=progress)
     tic = time.perf_counter()
     model, info = fit_lss_nl(traj, order=order, block_rows=block_rows, gamma=gamma, alpha=alpha,

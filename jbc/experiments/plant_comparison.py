@@ -105,10 +105,11 @@ def compare_plants(reference: Plant, candidate: Plant, weather, *, start: str = 
             cand_traj.to_hdf5(out / f"{name}_{cand_name}.h5", attrs={**attrs, "plant": cand_name})
             ref_traj.to_hdf5(out / f"{name}_{ref_name}.h5", attrs={**attrs, "plant": ref_name})
             plot_comparison(cand_traj, ref_traj, out / f"{name}.png",
-                            title=f"{name}: {candidate.name} and {reference.name}, {days} days from {start}",
+                            title=f"{name}: {candidate.name} and {reference.name}, {calendar.days_text(days)} from "
+                                  f"{start}",
                             names=(candidate.name, reference.name))
     if out is not None:
         plot_error_against_outdoor(runs, out / "p_th_error_vs_t_out.png", names=(candidate.name, reference.name),
                                    title=f"thermal power, {candidate.name} - {reference.name}: daily error against "
-                                         f"outdoor temperature, {days} days from {start}")
+                                         f"outdoor temperature, {calendar.days_text(days)} from {start}")
     return errors, runs

@@ -39,7 +39,7 @@ import numpy as np
 from jbc import signals
 from jbc._hdf5 import atomic_write, open_checked, read_array, write_array
 from jbc._validation import is_concrete
-from jbc.models.protocol import MODEL_CHANNELS
+from jbc.models.protocol import MODEL_CHANNELS, fill_missing
 from jbc.models.scaling import Standardizer
 from jbc.pytree import Struct, static_field
 
@@ -155,6 +155,13 @@ class EncDec(Struct):
     def init_state(self, past: jax.Array) -> EncDecState:
         """The encoder's state after the last ``n_past`` rows of ``past [n, 21]`` (`MODEL_CHANNELS`).
 
+        Non-finite entries are missing samples (`jbc.models.protocol`): the
+        encoder reads each as its channel's last observed value in ``past``
+        (`jbc.models.protocol.fill_missing`; the training mean before any).
+        The last value rather than the model's own prediction: the encoder
+        predicts nothing, and over one 15-minute block the zone temperatures
+        move little; ``p_th`` may switch, which one sample costs once.
+
         Raises:
           ValueError: a wrong shape, or (when concrete) fewer than ``n_past`` rows.
         """
@@ -165,7 +172,10 @@ class EncDec(Struct):
         if is_concrete(self.n_past) and shape[0] < int(np.max(np.asarray(self.n_past))):
             raise ValueError(f"EncDec.init_state: past: expected at least n_past = {int(np.max(self.n_past))} rows "
                              f"(the encoder's length), got {shape[0]}")
-        return encode(self, self.scaler.transform(past))
+        observed = jnp.isfinite(past)
+        # missing entries stand at the mean before scaling, so no NaN reaches the scaler's gradients
+        return encode(self, fill_missing(self.scaler.transform(jnp.where(observed, past, self.scaler.mean)),
+                                         observed))
 
     def step(self, state: EncDecState, u: jax.Array) -> tuple[EncDecState, jax.Array, jax.Array]:
         """One decoder block: ``(next state, y [8] degC, z [1] kW)`` for inputs ``u [12]``."""

@@ -111,7 +111,7 @@ def simulate(model: LinearStateSpace, x0: jax.Array, u: jax.Array) -> jax.Array:
 
 
 def filter_state(model: LinearStateSpace, u_past: jax.Array, y_past: jax.Array,
-                 x0: jax.Array | None = None) -> jax.Array:
+                 x0: jax.Array | None = None, *, observed: jax.Array | None = None) -> jax.Array:
     """State after the observed window, by the forward-innovation (steady-state Kalman) filter.
 
     Runs ``x_{k+1} = A x_k + B u_k + K (y_k - C x_k - D u_k)`` from ``x0`` over
@@ -120,18 +120,28 @@ def filter_state(model: LinearStateSpace, u_past: jax.Array, y_past: jax.Array,
     predicts ``y`` from there on. The error ``x - x_true`` decays as
     ``(A - K C)^{n_p}`` when the data come from the model itself.
 
+    A missing output (``observed`` False) gets no measurement update: its
+    innovation is 0, so step ``k`` is the filter with that channel's row of
+    ``C`` and ``D`` and column of ``K`` removed. (The optimal gain for the
+    remaining channels would also need the innovation covariance, which the
+    innovation form does not keep.) With every output missing the step is the
+    model's own prediction ``A x_k + B u_k``.
+
     Args:
       model: the system (its ``K`` is the filter gain).
-      u_past: observed inputs ``[n_p, m]``.
-      y_past: observed outputs ``[n_p, p]``.
+      u_past: observed inputs ``[n_p, m]`` (finite).
+      y_past: observed outputs ``[n_p, p]``; entries where ``observed`` is False are never read.
       x0: state at the first observed step ``[n]`` (default zeros).
+      observed: ``[n_p, p]`` bool, where ``y_past`` holds a measurement (default: its finite entries).
 
     Returns:
       ``x [n]``.
     """
     if x0 is None:
         x0 = jnp.zeros(model.order, jnp.result_type(model.A, u_past, y_past))
-    (_, x), _ = lax.scan(_filter_step, (model, x0), (u_past, y_past))
+    if observed is None:
+        observed = jnp.isfinite(y_past)
+    (_, x), _ = lax.scan(_filter_step, (model, x0), (u_past, y_past, observed))
     return x
 
 
@@ -185,10 +195,10 @@ def _simulate_step(carry, u_k):
     return (model, model.A @ x + model.B @ u_k), (model.C @ x + model.D @ u_k, x)
 
 
-def _filter_step(carry, uy):
+def _filter_step(carry, uyo):
     model, x = carry
-    u_k, y_k = uy
-    e_k = y_k - model.C @ x - model.D @ u_k
+    u_k, y_k, o_k = uyo
+    e_k = jnp.where(o_k, y_k - model.C @ x - model.D @ u_k, 0)  # a missing output: no update
     return (model, model.A @ x + model.B @ u_k + model.K @ e_k), None
 
 

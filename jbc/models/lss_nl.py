@@ -30,6 +30,7 @@ from jbc._lapack import after
 from jbc.models import kernel_ridge as kr
 from jbc.models.linear import LinearStateSpace, filter_state, simulate
 from jbc.models.n4sid import N4sidInfo, n4sid
+from jbc.models.protocol import fill_missing
 from jbc.models.scaling import Standardizer, fit_standardizer
 from jbc.pytree import Struct
 
@@ -90,13 +91,20 @@ class LssNl(Struct):
     def init_state(self, past: jax.Array) -> jax.Array:
         """State ``[order]`` after the observed ``past [n, 21]`` (u, y, p_th columns).
 
-        Shapes are checked always (under ``jit`` at trace time): a wrong
-        column count would otherwise broadcast into a plausible forecast.
+        Non-finite entries are missing samples (`jbc.models.protocol`): a
+        missing output gets no Kalman update (`filter_state`), a missing input
+        holds its last observed value (`fill_missing`; the training mean
+        before any); ``p_th`` is not read. Shapes are checked always (under
+        ``jit`` at trace time): a wrong column count would otherwise broadcast
+        into a plausible forecast.
         """
         _check_shape("init_state", "past", past, N_U + N_Y + 1)
-        u = self.u_scaler.transform(past[:, :N_U])
-        y = self.y_scaler.transform(past[:, N_U:N_U + N_Y])
-        return filter_state(self.linear, u, y)
+        observed = jnp.isfinite(past)
+        u_obs, y_obs = observed[:, :N_U], observed[:, N_U:N_U + N_Y]
+        # missing entries stand at the mean before scaling, so no NaN reaches the scalers' gradients
+        u = fill_missing(self.u_scaler.transform(jnp.where(u_obs, past[:, :N_U], self.u_scaler.mean)), u_obs)
+        y = self.y_scaler.transform(jnp.where(y_obs, past[:, N_U:N_U + N_Y], self.y_scaler.mean))
+        return filter_state(self.linear, u, y, observed=y_obs)
 
     def predict(self, state: jax.Array, u_future: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Zone temperatures ``[H, 8]`` (degC) and ``p_th`` ``[H, 1]`` (kW) over ``u_future [H, 12]``.

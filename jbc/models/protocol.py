@@ -24,6 +24,14 @@ Both are jittable, differentiable in ``u_future`` (the MPC's Jacobians come
 from `jax.jacfwd` through ``predict``) and vmappable over stacked instances
 of one shape. DESIGN.md writes them ``init_state(params, past)`` and
 ``predict(params, state, u)``: here the parameters are the object itself.
+
+Missing observations: a non-finite entry of ``past`` is a sample the
+building did not deliver (a dropped sensor reading). ``init_state``
+treats it as missing and returns a finite state: LSS-NL's Kalman filter
+skips the measurement update of a missing output (`jbc.models.linear.filter_state`),
+and an input, or any channel of ENC-DEC's encoder, is carried forward from
+its last observed value (`fill_missing`). The masks are arrays, so this
+holds under ``jit`` and ``vmap`` with the shapes unchanged.
 """
 
 from __future__ import annotations
@@ -31,13 +39,31 @@ from __future__ import annotations
 from typing import Any, Protocol, runtime_checkable
 
 import jax
+import jax.numpy as jnp
 
 from jbc import signals
 
-__all__ = ["MODEL_CHANNELS", "Predictor", "RecurrentPredictor", "SupportedPredictor"]
+__all__ = ["MODEL_CHANNELS", "Predictor", "RecurrentPredictor", "SupportedPredictor", "fill_missing"]
 
 #: Columns of a predictor's observed past, in order: inputs u (12), outputs y (8), p_th (1).
 MODEL_CHANNELS: tuple[str, ...] = signals.MODEL_INPUTS + signals.OUTPUTS + signals.NONLINEAR
+
+
+def fill_missing(x: jax.Array, observed: jax.Array) -> jax.Array:
+    """``x [n, m]`` with each unobserved entry replaced by the last observed one of its column before it.
+
+    Entries before a column's first observation become 0 (for standardised
+    channels: the training mean). The unobserved entries of ``x`` are never
+    read (NaN there reaches neither the result nor its gradients). Pure JAX.
+
+    Args:
+      x: ``[n, m]``, oldest row first.
+      observed: ``[n, m]`` bool, where ``x`` holds a sample.
+    """
+    rows = jnp.arange(x.shape[0])[:, None]
+    last = jax.lax.cummax(jnp.where(observed, rows, -1), axis=0)  # [n, m]: the row of each column's last sample
+    held = jnp.take_along_axis(jnp.where(observed, x, 0), jnp.maximum(last, 0), axis=0)
+    return jnp.where(last >= 0, held, 0)
 
 
 @runtime_checkable

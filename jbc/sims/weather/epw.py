@@ -247,7 +247,7 @@ def read_epw(path, *, year: int | None = None, fill_missing: bool = True) -> Wea
     if n != n_declared:
         raise ValueError(
             f"{path}: DATA PERIODS (line {N_HEADER}) declares {header.describe_periods()} "
-            f"({n_declared // (24 * header.records_per_hour)} days, {n_declared} records at "
+            f"({calendar.days_text(n_declared // (24 * header.records_per_hour))}, {n_declared} records at "
             f"{header.records_per_hour} per hour), found {n} data rows: "
             + ("the file is truncated" if n < n_declared else "the file holds more than its header declares"))
     for name, col, label, code in COLUMNS:

@@ -384,11 +384,13 @@ def _cmd_identify(args) -> int:
         plant, weather = _data_source(args, stack)
         done = identify_lss_nl(args.points, args.seed, out=args.out, plant=plant, weather=weather, order=args.order,
                                block_rows=args.block_rows, gamma=args.gamma, alpha=args.alpha,
-                               center_targets=args.center_targets, progress=not args.quiet)
+                               center_targets=args.center_targets, add_data=args.add_data,
+                               progress=not args.quiet)
     info, meta = done.info, done.metadata
     print(f"LSS-NL (order {args.order}) on {args.points} points, seed {args.seed}, {meta['plant']} plant: "
           f"spectral radius {float(info.spectral_radius_before):.4f}"
           + (f", stabilized to {float(info.spectral_radius):.4f}" if meta["stabilized"] else "")
+          + "".join(f"; ridge also on {r['samples']} samples of {r['file']}" for r in meta["added_data"])
           + f"; fit {done.fit_s:.1f} s with compile\nmodel: {args.out}")
     return 0
 
@@ -565,6 +567,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--center-targets", action="store_true",
                    help="fit the ridge to p_th less its mean (far from the data it predicts the mean, not 0; "
                         "the paper's ridge does not centre)")
+    p.add_argument("--add-data", action="append", default=[], metavar="RUN.h5",
+                   help="closed-loop re-identification: add a trajectory file's samples (jbc mpc / jbc simulate "
+                        "output) to the ridge's training set; the linear model stays the multisine's (repeatable)")
     p.add_argument("--out", type=_out_file, default="model.h5", help="model file (default model.h5)")
     plant_args(p)
     p.set_defaults(run=_cmd_identify, check=_check_identify, lock="file")

@@ -24,13 +24,13 @@ from jbc._limits import n4sid_max_order, n4sid_min_points
 from jbc.eval.forecast import ForecastErrors, evaluate_models
 from jbc.experiments import datasets
 from jbc.models.files import load_model
-from jbc.models.lss_nl import LssNl, fit_lss_nl, save_lss_nl
+from jbc.models.lss_nl import LssNl, fit_lss_nl, save_lss_nl, training_arrays
 from jbc.models.n4sid import N4sidInfo
 from jbc.signals import MODEL_INPUTS, OUTPUTS, Trajectory
 from jbc.sims.interface import Plant
 
-__all__ = ["Identified", "PAPER_ENCDEC", "PAPER_LSSNL", "TrainedFiles", "evaluate_files", "identify_lss_nl",
-           "model_labels", "train_enc_dec_files"]
+__all__ = ["Identified", "PAPER_ENCDEC", "PAPER_LSSNL", "TrainedFiles", "closed_loop_samples", "evaluate_files",
+           "identify_lss_nl", "model_labels", "refit_ridge", "train_enc_dec_files"]
 
 #: The paper's appendix tables (LSS-NL rows): MAE T (K), MAE P (kW), sMRAE T, sMRAE P.
 PAPER_LSSNL = {
@@ -64,7 +64,7 @@ class Identified:
 
 def identify_lss_nl(points: int, seed: int, *, out: str | Path, plant: Plant | None = None, weather=None,
                     order: int = 8, block_rows: int = 20, gamma: float = 0.1, alpha: float = 1.0,
-                    center_targets: bool = False, progress: bool = False) -> Identified:
+                    center_targets: bool = False, add_data=(), progress: bool = False) -> Identified:
     """The paper's multisine training set of ``points`` blocks, an LSS-NL fit on it, written to ``out``.
 
     Args:
@@ -73,6 +73,8 @@ def identify_lss_nl(points: int, seed: int, *, out: str | Path, plant: Plant | N
       plant: where the data come from (default: the JAX plant).
       weather: a `Weather` or EPW path instead of the seeded synthetic default.
       order, block_rows, gamma, alpha, center_targets: `jbc.models.fit_lss_nl`'s.
+      add_data: closed-loop trajectory files (`closed_loop_samples`) whose samples join the ridge's
+        training set (closed-loop re-identification); the linear model stays the multisine's.
       progress: a progress bar over data generation.
 
     Raises:
@@ -88,17 +90,71 @@ def identify_lss_nl(points: int, seed: int, *, out: str | Path, plant: Plant | N
         raise ValueError(f"identify_lss_nl: points: expected at least {least} for order={order} and "
                          f"block_rows={block_rows} (N4SID needs ({len(MODEL_INPUTS)} inputs + 2) x block_rows + "
                          f"order - 1), got {points!r}")
+    extra = closed_loop_samples(add_data) if add_data else None
     traj, meta = datasets.lssnl_training_set(points, seed, weather=weather, plant=plant, progress=progress)
     tic = time.perf_counter()
     model, info = fit_lss_nl(traj, order=order, block_rows=block_rows, gamma=gamma, alpha=alpha,
                              center_targets=center_targets)
+    if extra is not None:
+        model = refit_ridge(model, training_arrays(traj), extra[0], gamma=gamma, alpha=alpha,
+                            center_targets=center_targets)
     fit_s = time.perf_counter() - tic
     metadata = {"model": "LSS-NL", "points": points, "seed": seed, "order": order, "block_rows": block_rows,
                 "gamma": gamma, "alpha": alpha, "center_targets": center_targets, "plant": meta["plant"],
                 "spectral_radius_before": float(info.spectral_radius_before), "stabilized": bool(info.stabilized),
-                "fit_wall_s_with_compile": fit_s, "dataset": meta}
+                "fit_wall_s_with_compile": fit_s, "dataset": meta,
+                "added_data": [] if extra is None else extra[1]}
     save_lss_nl(model, out, metadata=metadata)
     return Identified(model, info, metadata, fit_s)
+
+
+def closed_loop_samples(paths) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], list[dict]]:
+    """The recorded samples of closed-loop trajectory files (``jbc simulate`` / ``jbc mpc`` outputs), pooled.
+
+    Returns ``(u [N, 12], y [N, 8], z [N, 1])`` (`jbc.signals.MODEL_INPUTS`, `OUTPUTS`, `NONLINEAR`;
+    float64) over all files, and per file ``{"file", "samples", "start_s"}`` for the model's metadata.
+
+    Raises:
+      FileNotFoundError: a file is missing.
+      ValueError: a file holds no trajectory, lacks a model channel, or has non-finite samples.
+    """
+    from jbc import signals
+
+    groups = (signals.MODEL_INPUTS, signals.OUTPUTS, signals.NONLINEAR)
+    parts, records = [], []
+    for path in map(Path, paths):
+        if not path.is_file():
+            raise FileNotFoundError(f"--add-data: no such file {path}")
+        try:
+            traj = Trajectory.from_hdf5(path)
+        except (KeyError, OSError, ValueError) as err:
+            raise ValueError(f"--add-data: {path} holds no closed-loop trajectory ({err})") from None
+        missing = [c for names in groups for c in names if c not in traj.channels]
+        if missing:
+            raise ValueError(f"--add-data: {path} lacks the model's channels {missing}")
+        arrays = [np.asarray(traj.array(names), np.float64) for names in groups]
+        if not all(np.all(np.isfinite(a)) for a in arrays):
+            raise ValueError(f"--add-data: {path} has non-finite samples in the model's channels")
+        parts.append(arrays)
+        records.append({"file": path.name, "samples": int(arrays[0].shape[0]), "start_s": float(traj.start_s)})
+    if not parts:
+        raise ValueError("--add-data: expected at least one trajectory file")
+    return tuple(np.concatenate(group) for group in zip(*parts)), records
+
+
+def refit_ridge(model: LssNl, *samples, gamma: float = 0.1, alpha: float = 1.0,
+                center_targets: bool = False) -> LssNl:
+    """``model`` with its ridge refitted on the pooled ``samples``, each ``(u [N, 12], y [N, 8], z [N, 1])``.
+
+    Closed-loop re-identification: closed-loop data teach the power model where the MPC operates.
+    The linear model keeps its open-loop (multisine) identification, since closed-loop data carry
+    the controller's feedback and bias a subspace fit.
+    """
+    from jbc.models import kernel_ridge as kr
+
+    w = np.concatenate([np.concatenate([np.asarray(u), np.asarray(y)], axis=1) for u, y, _ in samples])
+    z = np.concatenate([np.asarray(z) for _, _, z in samples])
+    return model.replace(ridge=kr.fit_kernel_ridge(w, z, gamma=gamma, alpha=alpha, center=center_targets))
 
 
 def model_labels(paths) -> list[str]:

@@ -10,33 +10,37 @@ only on the outdoor temperature, so they are the same on both plants) from
 the same midnight, each after its own warm-up, and reports the JAX plant's
 zone-temperature MAE per zone, its mean thermal power and grid exchange
 against EnergyPlus', and the supply-temperature MAE. It writes both
-trajectories (HDF5) and a figure.
+trajectories (HDF5) and a figure to ``--out`` (default
+``out/examples/compare_plants/``).
 
-Needs EnergyPlus 25.2 (``pip install ".[energyplus]"``) and the shared
-reference files (the IDF and the Barcelona IWEC weather file): by default
-``../shared/energym/`` beside the repository, or ``$JBC_SHARED/energym/``.
-Without either the example says why and exits with status 0.
+Needs EnergyPlus 25.2 (``pip install ".[energyplus]"``) and the paper's
+data files (the IDF and the Barcelona IWEC weather file): ``jbc data fetch``
+downloads them, or ``$JBC_DATA`` names a copy (`jbc.data`). Without either
+the example says why and exits with status 0.
 
 Run from the repository root::
 
     python examples/compare_plants.py                          # RB 20, 1 day from 1 February
     python examples/compare_plants.py --controls random --days 2 --out out/compare
+
+``python examples/compare_plants.py --days 1`` printed (float64; EnergyPlus 25.2)::
+
+    | rb20     |       0.18 |       0.22 |       0.19 |       0.20 |       0.20 |       0.17 |       0.22 |       0.24 |        4.01 / 4.40 |         -8.9 |          n/a |        5.21 / 5.64 |         -7.6 |           1.30 |
+    zone temperature MAE 0.17-0.24 K; thermal power -8.9 %, grid exchange -7.6 % against EnergyPlus; ...
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 import time
 from pathlib import Path
 
 import jax
 
+from jbc import calendar, data
 from jbc.experiments.plant_comparison import CONTROL_SETS
 
-REPO = Path(__file__).resolve().parents[1]
-ENERGYM = Path(os.environ.get("JBC_SHARED", REPO.parent / "shared")) / "energym"
+ENERGYM = data.data_dir()
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -49,8 +53,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="control set: a rule-based controller or a seeded random excitation (default rb20)")
     p.add_argument("--start", default="02-01", help="first day, MM-DD local time (default 02-01)")
     p.add_argument("--days", type=int, default=1, help="whole days (default 1)")
-    p.add_argument("--out", type=Path, default=None,
-                   help="folder for the trajectories and the figure (default: a temporary folder)")
+    p.add_argument("--out", type=Path, default=Path("out/examples/compare_plants"),
+                   help="folder for the trajectories and the figure (default %(default)s)")
     return p.parse_args(argv)
 
 
@@ -62,7 +66,8 @@ def skip_reason(args: argparse.Namespace) -> str | None:
         return 'EnergyPlus 25.2 is not installed (pip install ".[energyplus]")'
     missing = [str(p) for p in (args.idf, args.weather) if not p.is_file()]
     if missing:
-        return f"missing reference file(s) {', '.join(missing)} (pass --idf/--weather or set JBC_SHARED)"
+        return (f"missing reference file(s) {', '.join(missing)} (run `jbc data fetch`, set JBC_DATA or pass "
+                "--idf/--weather)")
     return None
 
 
@@ -81,19 +86,20 @@ def main(argv=None) -> dict:
     from jbc.sims.energyplus import EnergyPlusPlant
     from jbc.sims.plant import JaxPlant, energyplus_params
 
-    out = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="jbc-compare-"))
+    out = args.out
     tic = time.perf_counter()
     with EnergyPlusPlant(args.idf) as energyplus:  # the worker process stops at the end of the block
         errors, _ = compare_plants(energyplus, JaxPlant(energyplus_params()), args.weather, start=args.start,
                                    days=args.days, control_sets=(args.controls,), out=out)
     wall = time.perf_counter() - tic
-    print(format_comparison_table(errors, title=f"JAX plant against EnergyPlus ({args.idf.name}), "
-                                                f"{args.weather.name}, {args.days} day(s) from {args.start}"))
+    print(format_comparison_table(errors, title=f"JAX plant against EnergyPlus ({args.idf.name}), {args.weather.name}, "
+                                                f"{calendar.days_text(args.days)} from {args.start}"))
     e = errors[args.controls]
     print(f"zone temperature MAE {e['zone_mae_k'].min():.2f}-{e['zone_mae_k'].max():.2f} K; thermal power "
           f"{100 * e['p_th_rel']:+.1f} %, grid exchange {100 * e['grid_rel']:+.1f} % against EnergyPlus; "
           f"{wall:.1f} s for both plants")
-    print(f"trajectories and figure: {out}/{args.controls}_{{jax,energyplus}}.h5, {out}/{args.controls}.png")
+    print(f"trajectories and figure: {out.resolve()}/{args.controls}_{{jax,energyplus}}.h5, "
+          f"{out.resolve()}/{args.controls}.png")
     return {**e, "out": out, "wall_s": wall}
 
 

@@ -11,32 +11,41 @@ the controller's curve, every 3-minute plant step (fan coils, heat pump,
 loop, tanks, zones) and the KPIs. The example
 
 1. computes both gradients at the default curve (offset 55 degC, slope
-   -0.75, as in the EnergyPlus traces) and checks them against central
-   finite differences;
-2. runs a few ``optax.adam`` steps on the curve that lower the weighted
+   -0.75, as in the EnergyPlus traces);
+2. checks them against central finite differences with tiny steps, and
+   against the KPIs' trend: the least-squares line through ``--scan-points``
+   runs across a change of the curve a designer would make (+-0.25 K of
+   supply temperature), with its standard error and the runs' scatter
+   about it;
+3. runs a few ``optax.adam`` steps on the curve that lower the weighted
    objective ``J = P + rho C``;
-3. computes the gradients for 32 plant variants at once with ``jax.vmap``
+4. computes the gradients for 32 plant variants at once with ``jax.vmap``
    over a stacked batch of `jbc.sims.plant.JaxPlant` (a ``JaxPlant`` is a
    pytree): infiltration, window conductance and thermal mass each scaled
    by a random factor, as for an uncertain envelope.
 
-Why ``switch_width_k > 0``. With exact thermostats (the default, 0) each
-fan coil is on or off, and a room keeps its temperature by *when* its
+Why ``switch_width_k > 0``. With exact thermostats (``--switch-width 0``)
+each fan coil is on or off, and a room keeps its temperature by *when* its
 thermostat switches: a hotter supply heats faster and the thermostat
-switches off sooner. Those switching times move in jumps, which a
-derivative cannot see, so exact switching gives a gradient that misses the
-thermostat's compensation (``--switch-width 0 --days 7``: dC/d offset_c is
--1.17 /K by the gradient, -0.06 /K over a 0.25 K step).
-`jbc.sims.plant.PlantParams.switch_width_k`
+switches off sooner. A switching time moves in jumps of one 3-minute plant
+step, so the KPIs are sawtooths of the curve's parameters: between two
+jumps C falls with the slope the gradient reports (correctly: central
+differences with 1e-6 K steps agree with it to round-off), and each jump
+gives the fall back. The exact plant's gradient is the slope of one tooth,
+not the KPI's trend. The second run quoted below shows it, over one day:
+dC/d offset_c is -0.957 /K by the gradient and by the small steps, while
+the line through 41 runs across +-0.25 K falls by -0.046 +- 0.018 /K and
+the runs scatter 0.016 K about it (the gradient's slope would move C by
++-0.24 K over that span). `jbc.sims.plant.PlantParams.switch_width_k`
 (> 0, in K) replaces each thermostat by its mean duty cycle, a logistic of
-the room temperature: the compensation becomes a smooth feedback and the
-KPIs smooth functions of the curve. The tank and immersion-heater switches
-stay exact (the plant's choice: relaxed, their tangent dynamics are
-unstable), so the KPIs keep small jumps where a tank switch moves by one
-3-minute step. The gradient is the derivative between those jumps: central
-differences with a small step reproduce it to many digits; over a step of
-a quarter kelvin the secant also carries the jumps' trend, which the
-example prints beside it.
+the room temperature: the compensation becomes a smooth feedback and C a
+smooth function of the curve, whose trend is its gradient (trend / gradient
+1.00 and 0.99 in the first run quoted, scatter 1e-3 K). The tank and
+immersion-heater switches stay exact (the plant's choice: relaxed, their
+tangent dynamics are unstable), so P keeps jumps where a tank switch moves
+by one 3-minute step (scatter 0.02 kW over one day, so its trend there is
+known to 50-80 % only; longer periods average the jumps out): P's gradient
+is its derivative between those jumps, which the small steps reproduce.
 
 What depends on the plant parameters. `jbc.sims.plant.JaxPlant.reset`
 turns the weather into per-step drivers (solar gains through the windows,
@@ -46,14 +55,34 @@ conductance or mass capacity. So all variants share one episode (its
 starting state is the nominal plant's after one block; every variant then
 runs the same closed-loop warm-up days before the recorded period).
 
-Cost on 2 CPU cores (quiet): about 1.5 minutes at the defaults, of which
-some 30 s compile the two programs (the gradient, and its ``vmap``); then
-0.8 s per value and gradient of the month and 4.3 s for all 32 variants.
+Cost: the first gradient and the first ``vmap`` call compile one program
+each (the run prints their times; about half a minute each on 2 CPU
+cores); every other value and gradient reuses the first program.
 
 Run from the repository root::
 
     python examples/differentiable_closed_loop.py              # a month: 30 days from 1 February
     python examples/differentiable_closed_loop.py --days 7 --variants 8 --rho 2
+
+``python examples/differentiable_closed_loop.py --days 1 --warmup-days 1 --steps 2 --variants 4
+--scan-points 5`` printed (float64; the relaxed plant)::
+
+    grid exchange P (kW)       =   5.0509   d/d offset_c +0.07825 /K   d/d slope +0.38248 /(K/K)
+    comfort violation C (K)    =   1.5274   d/d offset_c -0.07397 /K   d/d slope -0.54924 /(K/K)
+    grid exchange P (kW)       offset_c     +0.07825    +0.07825    +0.13755   0.07398       1.76  2.27e-02
+    grid exchange P (kW)       slope        +0.38248    +0.38248    +0.52235   0.42954       1.37  1.32e-02
+    comfort violation C (K)    offset_c     -0.07397    -0.07397    -0.07384   0.00395       1.00  1.21e-03
+    comfort violation C (K)    slope        -0.54924    -0.54924    -0.54600   0.02582       0.99  7.91e-04
+    step 2: J 12.1643  (P 5.1353 kW, C 1.4058 K)  offset 55.998 degC, slope -0.6502
+    P (kW)           +5.0509   +5.1843    0.5834   +4.5624   +6.1157
+    dC/d offset_c    -0.0740   -0.0745    0.0077   -0.0858   -0.0654
+
+``python examples/differentiable_closed_loop.py --switch-width 0 --days 1 --warmup-days 1 --steps 0
+--variants 0 --scan-points 41`` printed (float64; exact thermostats)::
+
+    comfort violation C (K)    =   2.2855   d/d offset_c -0.95668 /K   d/d slope -6.74374 /(K/K)
+    comfort violation C (K)    offset_c     -0.95668    -0.95668    -0.04616   0.01752       0.05  1.62e-02
+    comfort violation C (K)    slope        -6.74374    -6.74374    -0.40552   0.19521       0.06  1.80e-02
 """
 
 from __future__ import annotations
@@ -91,7 +120,7 @@ LOWER, UPPER = np.array([0.0, -5.0]), np.array([100.0, 0.0])
 #: far below the spacing of the tank switches' jumps (~1e-3 K over 3 days, closer over longer periods) and far
 #: above float64 round-off. Steps of 1e-3 K and more can straddle a jump (the FD then reads jump / (2 h)).
 SMALL_STEPS = (1e-6, 1e-7)
-#: Steps that move sp_hp by about 0.25 K: the secant over a change a controller designer would make.
+#: Half-widths of the scan that moves sp_hp by about +-0.25 K: the change a controller designer would make.
 QUARTER_STEPS = (0.25, 0.025)
 
 
@@ -116,7 +145,22 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--spread", type=float, default=0.2,
                    help="log-normal spread of the variants' envelope multipliers (default 0.2)")
     p.add_argument("--seed", type=int, default=0, help="seed of the weather and of the variants (default 0)")
-    return p.parse_args(argv)
+    p.add_argument("--scan-points", type=int, default=9,
+                   help="KPI evaluations per parameter across +-0.25 K of sp_hp for the trend (default 9, >= 3)")
+    args = p.parse_args(argv)
+    if args.scan_points < 3:
+        p.error(f"--scan-points: expected at least 3 (a line and its scatter), got {args.scan_points}")
+    return args
+
+
+def line_fit(t, k):
+    """Least-squares slopes of ``k [N, m]`` on ``t [N]``: ``(slope [m], standard error [m], rms residual [m])``."""
+    t, k = np.asarray(t, float), np.asarray(k, float)
+    dt = t - t.mean()
+    slope = dt @ (k - k.mean(0)) / (dt @ dt)
+    resid = k - k.mean(0) - np.outer(dt, slope)
+    ss = np.sum(resid ** 2, axis=0)
+    return slope, np.sqrt(ss / (len(t) - 2) / (dt @ dt)), np.sqrt(ss / len(t))
 
 
 def make_objective(n_blocks: int, n_warm: int, zone_setpoint_c: float):
@@ -176,8 +220,8 @@ def main(argv=None) -> dict:
     value_and_grad = jax.jit(jax.value_and_grad(objective, has_aux=True))  # one program for every use below
     theta0 = jnp.array([55.0, -0.75])
     print(f"RB {args.zone_setpoint:g} on the {plant.name} (switch_width_k {args.switch_width:g} K), "
-          f"{args.days:g} days from {args.start} after {args.warmup_days:g} warm-up days, synthetic Barcelona; "
-          f"curve sp_hp = clip(offset + slope t_out, 40, 55)")
+          f"{calendar.days_text(args.days)} from {args.start} after {calendar.days_text(args.warmup_days)} of "
+          f"warm-up, synthetic Barcelona; curve sp_hp = clip(offset + slope t_out, 40, 55)")
 
     # 1. Both gradients at the default curve: d(weights @ kpis)/d theta with weights picking one KPI.
     ((_, kpis0), g_grid), t_first = _timed(value_and_grad, theta0, GRID, plant, episode)
@@ -189,25 +233,29 @@ def main(argv=None) -> dict:
         print(f"   {name:26s} = {float(kpis0[i]):8.4f}   d/d offset_c {jac[i, 0]:+.5f} /K   "
               f"d/d slope {jac[i, 1]:+.5f} /(K/K)")
 
-    # 2. Central differences: a small step (within one smooth piece) and a quarter-kelvin step (across the jumps).
-    print("\n2. central finite differences (FD) against the gradient")
-    steps = {"small": SMALL_STEPS, "0.25 K": QUARTER_STEPS}
-    fd = {label: np.zeros((2, 2)) for label in steps}  # [KPI, parameter], like jac
-    for label, hs in steps.items():
-        for j, h in enumerate(hs):
-            e = jnp.zeros(2).at[j].set(h)
-            (_, k_plus), _ = value_and_grad(theta0 + e, GRID, plant, episode)  # the KPIs come back as aux
-            (_, k_minus), _ = value_and_grad(theta0 - e, GRID, plant, episode)
-            fd[label][:, j] = (np.asarray(k_plus) - np.asarray(k_minus)) / (2 * h)
-    rel = {label: np.abs(fd[label] - jac) / np.maximum(np.abs(jac), 1e-12) for label in steps}
-    print(f"   {'':26s} {'parameter':9s} {'gradient':>11s} {'FD small':>11s} {'rel. err':>9s} "
-          f"{'FD 0.25 K':>11s} {'rel. err':>9s}")
+    # 2. Central differences in one smooth piece, and the KPIs' trend over a change a designer would make.
+    def kpis_at(theta):  # the KPIs come back as aux of the one compiled program
+        return np.asarray(value_and_grad(jnp.asarray(theta), GRID, plant, episode)[0][1])
+
+    fd_small, trend, trend_se, scatter = (np.zeros((2, 2)) for _ in range(4))  # [KPI, parameter], like jac
+    for j, (h, half) in enumerate(zip(SMALL_STEPS, QUARTER_STEPS)):
+        e = np.eye(2)[j]
+        fd_small[:, j] = (kpis_at(theta0 + h * e) - kpis_at(theta0 - h * e)) / (2 * h)
+        t = np.linspace(-half, half, args.scan_points)
+        trend[:, j], trend_se[:, j], scatter[:, j] = line_fit(t, [kpis_at(theta0 + ti * e) for ti in t])
+    rel_small = np.abs(fd_small - jac) / np.maximum(np.abs(jac), 1e-12)
+    print(f"\n2. the gradient against central finite differences (FD, steps {SMALL_STEPS[0]:g} K and "
+          f"{SMALL_STEPS[1]:g} K/K) and against the KPIs' trend: the least-squares line through "
+          f"{args.scan_points} runs across offset_c +-{QUARTER_STEPS[0]:g} K and slope +-{QUARTER_STEPS[1]:g} K/K "
+          f"(each moves sp_hp by about +-0.25 K at 10 degC outdoors)")
+    print(f"   {'':26s} {'parameter':9s} {'gradient':>11s} {'FD small':>11s} {'trend':>11s} {'+-':>9s} "
+          f"{'trend/grad':>10s} {'scatter':>9s}")
     for i, name in enumerate(KPI_NAMES):
         for j, pname in enumerate(PARAM_NAMES):
-            print(f"   {name:26s} {pname:9s} {jac[i, j]:+11.5f} {fd['small'][i, j]:+11.5f} {rel['small'][i, j]:9.1e} "
-                  f"{fd['0.25 K'][i, j]:+11.5f} {rel['0.25 K'][i, j]:9.1e}")
-    print(f"   steps: small {SMALL_STEPS}, 0.25 K {QUARTER_STEPS} (offset K, slope K/K: each moves sp_hp "
-          f"by about the same at 10 degC outdoors); the secant over 0.25 K also holds the tank switches' jumps")
+            print(f"   {name:26s} {pname:9s} {jac[i, j]:+11.5f} {fd_small[i, j]:+11.5f} {trend[i, j]:+11.5f} "
+                  f"{trend_se[i, j]:9.5f} {trend[i, j] / jac[i, j]:10.2f} {scatter[i, j]:9.2e}")
+    print(f"   FD small against the gradient: largest relative difference {rel_small.max():.1e} (round-off); "
+          f"+-: the trend's standard error; scatter: the runs' rms distance from the line (KPI units)")
 
     # 3. Adam on the curve, in units where one step moves each parameter by about lr.
     weights = jnp.array([1.0, args.rho])
@@ -260,9 +308,9 @@ def main(argv=None) -> dict:
         variants = dict(kpis=np.asarray(kpis_b), grad_grid=np.asarray(g_grid_b), grad_comfort=np.asarray(g_comfort_b),
                         factors=np.asarray(factors), first_s=t_batch_first, batch_s=t_batch, vmap_vs_single=vmap_diff)
 
-    return dict(kpis=np.asarray(kpis0), jacobian=jac, fd_small=fd["small"], fd_quarter=fd["0.25 K"],
-                rel_err_small=rel["small"], rel_err_quarter=rel["0.25 K"], history=history, variants=variants,
-                first_call_s=t_first, grad_s=t_grad)
+    return dict(kpis=np.asarray(kpis0), jacobian=jac, fd_small=fd_small, rel_err_small=rel_small, trend=trend,
+                trend_se=trend_se, scatter=scatter, history=history, variants=variants, first_call_s=t_first,
+                grad_s=t_grad)
 
 
 if __name__ == "__main__":

@@ -16,17 +16,38 @@ The paper's linear model with a non-linear output map, in four steps:
 4. the model file: `jbc.models.save_lss_nl` writes HDF5 (parameters,
    channel names, format version, metadata) and `jbc.models.load_lss_nl`
    reads it back; the example checks that the loaded model is the same.
+   The file goes to ``--out`` (default ``out/examples/identify_lss_nl/``).
 
 Run from the repository root::
 
     python examples/identify_lss_nl.py                         # 750 points, 7 test days
     python examples/identify_lss_nl.py --points 4000 --test-days 30 --out out/lss_nl
+
+``python examples/identify_lss_nl.py --points 300 --test-days 3`` printed (float64; numbers within 5 %,
+as the forecast errors of models from this data vary across platforms; a line ending in ``...`` is the
+start of the printed line)::
+
+    training set: 300 blocks of 15 min from 2017-02-01T00:00:00 (multisine, seed 5), ...
+    LSS-NL fit: order 8, spectral radius of A ...
+    | LSS-NL |      0.48 |       3.64 |   0.023 |    0.53 |
+    | LSS-NL |      0.50 |       3.66 |   0.024 |    0.53 |
+    loaded back with metadata {'points': 300, 'seed': 5, 'order': 8}: largest parameter difference 0, one-day MAE T 0.4974 K (before saving 0.4974 K)
+
+The first table row is the one-hour windows', the second the one-day
+windows'. Three hundred points make a coarse model (0.5 K, 3.6 kW; the
+paper's sizes are 750 to 4000) and an ill-determined one: with the
+default 20 block rows, N4SID's past-data matrix has 400 rows for 261
+columns, and the fit is not a continuous function of its data. The same
+run with the training data changed by 1e-12 (relative, five draws) gave
+spectral radii of A from 0.50 to 0.57 (0.5114 here; 0.5869 with XLA's
+CPU code for SSE4.2 instead of AVX2, whose weather differs from this by
+1e-6 relative), while the forecast errors above moved by 3 % at most: so
+the spectral radius is not quoted, and the errors are quoted within 5 %.
 """
 
 from __future__ import annotations
 
 import argparse
-import tempfile
 import time
 from pathlib import Path
 
@@ -46,7 +67,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--test-days", type=int, default=7,
                    help="days of the test set from 1 January (default 7; at least 2: 96 past + 96 predicted steps)")
     p.add_argument("--order", type=int, default=8, help="state dimension of the linear model (default 8)")
-    p.add_argument("--out", type=Path, default=None, help="folder for the model file (default: a temporary folder)")
+    p.add_argument("--out", type=Path, default=Path("out/examples/identify_lss_nl"),
+                   help="folder for the model file (default %(default)s)")
     return p.parse_args(argv)
 
 
@@ -62,7 +84,7 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.test_days < 2:
         raise SystemExit("--test-days: expected at least 2 (a one-day window needs one day of past before it)")
-    out = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="jbc-lss-nl-"))
+    out = args.out
     out.mkdir(parents=True, exist_ok=True)
 
     tic = time.perf_counter()
@@ -91,9 +113,9 @@ def main(argv=None) -> dict:
     diff = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)), initial=0.0))
                for a, b in zip(jax.tree_util.tree_leaves(model), jax.tree_util.tree_leaves(loaded)))
     day_again = forecast_errors(loaded, test, WINDOWS["one day"])
-    print(f"model file: {path} ({path.stat().st_size / 1e3:.0f} kB); loaded back with metadata {loaded_meta}: "
-          f"largest parameter difference {diff:g}, one-day MAE T {day_again.mae_t:.4f} K "
-          f"(before saving {errors['one day'].mae_t:.4f} K)")
+    print(f"model file: {path.resolve()} ({path.stat().st_size / 1e3:.0f} kB)")
+    print(f"loaded back with metadata {loaded_meta}: largest parameter difference {diff:g}, one-day MAE T "
+          f"{day_again.mae_t:.4f} K (before saving {errors['one day'].mae_t:.4f} K)")
     return dict(errors={w: dict(mae_t=e.mae_t, mae_p=e.mae_p, smrae_t=e.smrae_t, smrae_p=e.smrae_p)
                         for w, e in errors.items()},
                 model_file=path, roundtrip_max_abs_diff=diff, roundtrip_mae_t=day_again.mae_t,

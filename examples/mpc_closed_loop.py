@@ -1,4 +1,4 @@
-"""A day of MPC in closed loop on the JAX plant, beside the rule-based controller it replaces.
+"""A day of MPC in closed loop on the JAX plant, beside the rule-based controllers it should beat.
 
 `jbc.control.MpcController` with an LSS-NL model: at each 15-minute block
 it estimates the model's state from the blocks it observed, solves the
@@ -7,13 +7,50 @@ applies the first block (falling back to the previous plan, shifted, when
 a solve fails). `jbc.control.run_closed_loop` drives it from Python (the
 solver is Clarabel, outside JAX) with the plant's block jitted, and records
 per step the solver's status, iterations and time, and what the plan
-predicted beside what the plant did. RB 20 runs over the same period for
-comparison.
+predicted beside what the plant did. The four rule-based controllers
+(RB 19, 19.5, 20, 21) run over the same period.
+
+It prints the KPI table, the MPC's step times, its predictions against
+the plant (`jbc.eval.diagnostics`), and whether it beats rule-based
+control: when it keeps comfort (C at most `COMFORT_KEPT_K`) with less grid
+exchange (P) than every rule-based controller that keeps comfort over the
+same blocks. It writes to ``--out`` (default ``out/examples/mpc_closed_loop/``)
+the MPC's trajectory (HDF5), its closed-loop figure, its predictions
+against the plant (``mpc_predictions.png``) and the controllers compared
+(``controllers.png``).
+
+What the numbers show. In the run quoted below (a 750-point model, a
+24-block horizon, six hours) the MPC exchanges 5.39 kW with the grid,
+less than RB 19.5, 20 and 21 (5.74 to 7.67 kW), only because it leaves
+the comfort band: C 2.13 K, where those three keep it (0.055 K or less).
+It expected 0.19 kW of grid exchange per applied block where the plant
+drew 5.39 kW, and zones 0.88 K warmer than they were. This MPC does not
+yet beat rule-based control.
+
+Which numbers the test checks. The MPC's numbers depend on the identified
+model, and the identification at its default settings is not a
+continuous function of its data: over five runs (this one, three with
+the training data changed by 1e-12, relative, and one with XLA's CPU code
+for SSE4.2 instead of AVX2) the MPC's P ranged from 5.09 to 5.83 kW, its
+C from 1.69 to 2.25 K, its zone temperature bias from +0.68 to +0.91 K,
+and the verdict stayed. So the lines quoted are those that do not depend
+on the model (the rule-based runs) and the verdict.
 
 Run from the repository root::
 
     python examples/mpc_closed_loop.py                          # identify a small model, 1 day after 1 day
     python examples/mpc_closed_loop.py --model model.h5 --days 7 --backoff 0.5
+
+``python examples/mpc_closed_loop.py --days 0.25 --warmup-days 1.05 --horizon 24`` printed (float64; a line
+ending in ``...`` is the start of the printed line)::
+
+    | RB 19      |   5.13 |      5.13 | 2.32e+00 |  2.98e-01 |   97.40 |            13.9 |         31 |               0.0 |
+    | RB 19.5    |   5.74 |      5.74 | 5.54e-02 |  4.74e-02 |   14.58 |             0.3 |         34 |               0.0 |
+    | RB 20      |   6.36 |      6.36 | 0.00e+00 |  0.00e+00 |    0.00 |             0.0 |         38 |               0.0 |
+    | RB 21      |   7.67 |      7.67 | 0.00e+00 |  0.00e+00 |    0.00 |             0.0 |         46 |               0.0 |
+    - applied block, predicted against realised (24 solved steps): ...
+    the rule-based controllers that keep comfort (C <= 0.1 K): RB 19.5 5.74 kW, RB 20 6.36 kW, RB 21 7.67 kW; MPC: ...
+    MPC does not yet beat rule-based control: it leaves the comfort band (C above 0.1 K).
 """
 
 from __future__ import annotations
@@ -25,13 +62,21 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jbc.control import MpcController, rule_based, run_closed_loop
-from jbc.eval.kpi import control_kpis, format_kpi_table
+from jbc import calendar
+from jbc.control import MpcController, run_closed_loop
+from jbc.control.rule_based import RULE_BASED
+from jbc.eval.diagnostics import format_diagnostics, plot_prediction_diagnostics, prediction_diagnostics
+from jbc.eval.figures import plot_closed_loop, plot_controller_comparison
+from jbc.eval.kpi import ControlKPIs, control_kpis, format_kpi_table
 from jbc.experiments import lssnl_training_set
 from jbc.models import fit_lss_nl, load_lss_nl
 from jbc.sims.plant import JaxPlant
 from jbc.sims.weather import synthetic_weather
 from jbc.solvers import MpcConfig
+
+#: A run keeps comfort when its mean comfort violation C (K, summed over the 8 zones) is at most this: the
+#: paper's MPC runs reached 0.005-0.105 K over February and March, its RB 19.5 0.0035 K and RB 19 0.135 K.
+COMFORT_KEPT_K = 0.1
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -43,13 +88,42 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--start", default="02-10", help="first recorded day (default 02-10)")
     p.add_argument("--horizon", type=int, default=96, help="prediction horizon in blocks (default 96)")
     p.add_argument("--backoff", type=float, default=0.0, help="comfort back-off, K (default 0)")
+    p.add_argument("--out", type=Path, default=Path("out/examples/mpc_closed_loop"),
+                   help="folder for the MPC's trajectory and the figures (default %(default)s)")
     return p.parse_args(argv)
 
 
+def verdict(name: str, kpis: dict[str, ControlKPIs]) -> tuple[str, str, bool]:
+    """``(numbers, words, beats)``: whether the run ``name`` beats the rule-based runs in ``kpis``.
+
+    It beats rule-based control when it keeps comfort (C at most `COMFORT_KEPT_K`) with less grid exchange
+    than every rule-based controller that keeps comfort.
+    """
+    p, c = float(kpis[name].grid_exchange_kw), float(kpis[name].comfort_violation_k)
+    kept = {n: float(k.grid_exchange_kw) for n, k in kpis.items()
+            if n != name and float(k.comfort_violation_k) <= COMFORT_KEPT_K}
+    numbers = (f"the rule-based controllers that keep comfort (C <= {COMFORT_KEPT_K:g} K): "
+               + (", ".join(f"{n} {v:.2f} kW" for n, v in kept.items()) or "none") + f"; {name}: P {p:.2f} kW at "
+               f"C {c:.3f} K")
+    best = min(kept, key=kept.get) if kept else None
+    if c > COMFORT_KEPT_K:
+        return numbers, (f"{name} does not yet beat rule-based control: it leaves the comfort band (C above "
+                         f"{COMFORT_KEPT_K:g} K)."), False
+    if best is None:
+        return numbers, f"{name} keeps comfort, and no rule-based controller does over these blocks.", True
+    if p >= kept[best]:
+        return numbers, (f"{name} does not yet beat rule-based control: {best} keeps comfort with less grid "
+                         f"exchange."), False
+    return numbers, f"{name} beats rule-based control: it keeps comfort with less grid exchange than {best}.", True
+
+
 def main(argv=None) -> dict:
-    """Run the example; returns the KPIs of both runs (``{name: ControlKPIs}``) and ``median_step_s``."""
+    """Run the example; returns the KPIs of every run (``{name: ControlKPIs}``), ``median_step_s``,
+    ``beaten`` (the rule-based runs the MPC beats), the written ``files`` and the ``diagnostics``."""
     jax.config.update("jax_enable_x64", True)  # the SQP needs float64
     args = parse_args(argv)
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
     if args.model is not None:
         model, _ = load_lss_nl(args.model)
     else:
@@ -60,9 +134,12 @@ def main(argv=None) -> dict:
     tic = time.perf_counter()
     res = run_closed_loop(mpc, JaxPlant(), weather, start=args.start, n_blocks=n, warmup_blocks=warm, progress=True)
     wall = time.perf_counter() - tic
-    rb = run_closed_loop(rule_based(20.0), JaxPlant(), weather, start=args.start, n_blocks=n, warmup_blocks=warm)
-    kpis = {mpc.name: control_kpis(res.trajectory), "RB 20": control_kpis(rb.trajectory)}
-    print(format_kpi_table(kpis, title=f"{args.days:g} days from {args.start}, synthetic Barcelona"))
+    kpis = {mpc.name: control_kpis(res.trajectory)}
+    for rb in RULE_BASED.values():  # one compiled closed loop serves the four
+        kpis[rb.name] = control_kpis(run_closed_loop(rb, JaxPlant(), weather, start=args.start, n_blocks=n,
+                                                     warmup_blocks=warm).trajectory)
+    period = f"{calendar.days_text(args.days)} from {args.start}, synthetic Barcelona"
+    print(format_kpi_table(kpis, title=f"{period}, after {calendar.days_text(args.warmup_days)} of warm-up"))
     tr = res.trajectory
     step = np.asarray(tr["solve_time_s"])
     realised = np.asarray(tr["p_el"]) - np.asarray(tr["p_pv"])
@@ -71,7 +148,20 @@ def main(argv=None) -> dict:
           f"{res.n_fallback} fallback blocks")
     print(f"grid exchange of the applied block, predicted against realised: mean {np.mean(tr['predicted_p_grid']):.2f}"
           f" against {np.mean(realised):.2f} kW")
-    return {"kpis": kpis, "median_step_s": float(np.median(step))}
+    diagnostics = prediction_diagnostics(tr, horizon=mpc.horizon, rho=float(mpc.config.rho))
+    print(format_diagnostics(diagnostics))
+    numbers, words, beats = verdict(mpc.name, kpis)
+    print(f"\n{numbers}\n{words}")
+
+    files = {"trajectory": out / "mpc.h5", "figure": out / "mpc.png", "predictions": out / "mpc_predictions.png",
+             "comparison": out / "controllers.png"}
+    tr.to_hdf5(files["trajectory"], attrs={"controller": mpc.name, "horizon": mpc.horizon, "backoff_k": args.backoff})
+    plot_closed_loop(tr, files["figure"], title=f"{mpc.name} on the JAX plant, {period}")
+    plot_prediction_diagnostics(diagnostics, files["predictions"], title=f"{mpc.name}: predicted against the plant")
+    plot_controller_comparison(kpis, files["comparison"], title=f"Controllers on the JAX plant, {period}")
+    print("\nwritten: " + ", ".join(str(f.resolve()) for f in files.values()))
+    return {"kpis": kpis, "median_step_s": float(np.median(step)), "files": files, "diagnostics": diagnostics,
+            "beats_rule_based": beats}
 
 
 if __name__ == "__main__":

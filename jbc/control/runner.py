@@ -107,6 +107,14 @@ class ClosedLoopResult:
         """The floating type the run computed in, ``"float64"`` or ``"float32"`` (its trajectory's dtype)."""
         return np.dtype(self.trajectory.values.dtype).name
 
+    @classmethod
+    def of_trajectory(cls, trajectory: Trajectory, *, plant_state=None, controller_state=None, wall_s: float = 0.0,
+                      admissible: AdmissibleSet = AdmissibleSet(), reasons=None) -> "ClosedLoopResult":
+        """The result of a recorded ``trajectory`` (with `RUN_CHANNELS`): its counts read from its records."""
+        status = np.asarray(trajectory["status"])
+        return cls(trajectory, int(np.asarray(trajectory["projected"]).sum()), int((status != Status.OK).sum()),
+                   plant_state, controller_state, wall_s, admissible, dict(reasons or {}))
+
 
 def block_step(controller: Controller, plant: Plant, admissible: AdmissibleSet, inputs, forecast, carry, b):
     """One block of the closed loop (pure JAX for a jittable plant and controller).
@@ -610,6 +618,5 @@ def _result(values, info, start_s, utc_offset_h, channels, plant_state, controll
     names = tuple(channels) + RUN_CHANNELS
     traj = Trajectory(jnp.asarray(np.concatenate([np.asarray(values)[:, cols], info], axis=1)), names,
                       tuple(units[n] for n in names), start_s, CONTROL_STEP_S, utc_offset_h)
-    status = info[:, INFO_CHANNELS.index("status")]
-    return ClosedLoopResult(traj, int(info[:, -1].sum()), int((status != Status.OK).sum()), plant_state,
-                            controller_state, wall_s, admissible, dict(reasons or {}))
+    return ClosedLoopResult.of_trajectory(traj, plant_state=plant_state, controller_state=controller_state,
+                                          wall_s=wall_s, admissible=admissible, reasons=reasons)

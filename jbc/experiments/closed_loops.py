@@ -29,7 +29,6 @@ from pathlib import Path
 
 import h5py
 import jax.numpy as jnp
-import numpy as np
 
 from jbc import __version__, calendar
 from jbc.constraints import AdmissibleSet
@@ -43,7 +42,6 @@ from jbc.eval.tables import ADMISSIBLE_COLUMN, admissible_label, with_kpi_legend
 from jbc.signals import Trajectory
 from jbc.sims.interface import CONTROL_STEP_S, Plant
 from jbc.sims.plant.jax_plant import as_weather
-from jbc.status import Status
 
 __all__ = ["ControllerRuns", "days_to_blocks", "run_controllers"]
 
@@ -210,7 +208,5 @@ def _kept(path: Path, record: dict, controller: Controller, log) -> ClosedLoopRe
         log(f"{controller.name}: {path} is unreadable ({err}); running it again")
         return None
     log(f"{controller.name}: done, kept ({path}, the same inputs)")
-    status = np.asarray(traj["status"])
-    # the runner's counts (`jbc.control.runner.ClosedLoopResult`); no end state is kept in the file
-    return ClosedLoopResult(traj, int(np.asarray(traj["projected"]).sum()), int((status != Status.OK).sum()),
-                            None, None, 0.0, getattr(controller, "admissible", None) or AdmissibleSet())
+    # no end state is kept in the file
+    return ClosedLoopResult.of_trajectory(traj, admissible=getattr(controller, "admissible", None) or AdmissibleSet())

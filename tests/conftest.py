@@ -14,6 +14,16 @@ from jbc import data
 jax.config.update("jax_enable_x64", True)
 
 REPO = Path(__file__).resolve().parents[1]
+# XLA's compilation is most of the suite's time (measured: about 90 % of it), and many programs compile in
+# more than one process (test modules in different pytest-xdist workers, the CLI subprocesses) or more than
+# once in one (the same program traced from a new function object). JAX's persistent compilation cache,
+# shared by them all, compiles each once. Set JAX_COMPILATION_CACHE_DIR (empty: no cache) to choose; its key
+# is the program, the jax version and the machine, so a stale folder is only unused.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(REPO / ".pytest_cache" / "jax-compilation"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"] or None)
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 # The data files (`jbc.data`): $JBC_DATA, else the reference copy beside the checkout, else jbc's cache;
 # set here for the whole session, subprocesses included.
 if not os.environ.get(data.ENV) and (REPO.parent / "shared" / "energym").is_dir():

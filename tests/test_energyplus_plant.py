@@ -13,7 +13,7 @@ import pytest
 from jbc import signals
 from jbc.constraints import AdmissibleSet
 from jbc.control.rule_based import RULE_BASED
-from jbc.control.runner import run_closed_loop
+from jbc.control.runner import ClosedLoopResult, run_closed_loop
 from jbc.sims.interface import Plant
 from jbc.eval.kpi import control_kpis
 from jbc.sims.energyplus import EnergyPlusError, EnergyPlusPlant, Idf, energyplus_available, load_mapping
@@ -83,18 +83,6 @@ def test_upgraded_model_runs_like_the_shipped_v25(short_run, energym_dir, iwec_e
     _, v, _ = short_run
     _, v25, _ = _open_loop(energym_dir / "v25" / "Apartments_heavy_th_v25.idf", iwec_epw, trace.u_c, DAYS)
     np.testing.assert_array_equal(v25, v)
-
-
-def test_closed_loop_rb20_gives_the_traces_controls(model_95, iwec_epw, trace):
-    with EnergyPlusPlant(model_95) as ep:
-        res = run_closed_loop(RULE_BASED["rb20"], ep, iwec_epw, start="02-01", n_blocks=1 * 96,
-                                         admissible=AdmissibleSet(tank_hp_margin_k=None), u_warmup=trace.u_c[0])
-    tr = res.trajectory
-    assert isinstance(ep, Plant) and not ep.jittable and not ep.resumable
-    assert tr.n_steps == 96 and tr.channels[:9] == signals.CONTROLS and "hp_cop" not in tr.channels
-    assert str(tr.datetimes()[0]) == "2017-02-01T00:15:00"
-    assert_allclose(np.asarray(tr.values[:, :9]), trace.u_c[:96], atol=1e-12)
-    assert res.n_projected == 0 and res.n_fallback == 0
 
 
 def test_interleaved_runs_do_not_collide(iwec_epw):
@@ -197,7 +185,9 @@ def test_rb20_february_march_matches_the_trace(model_95, iwec_epw, trace):
     assert max(abs(d) for d in dz) < 0.05
 
 
-def test_cli_upgrade_simulate_and_compare(model_95, iwec_epw, tmp_path, capsys):
+def test_cli_upgrade_simulate_and_compare(model_95, iwec_epw, trace, tmp_path, capsys):
+    """The upgrade, a rule-based closed loop (RB 20 gives the trace's controls) and the plant comparison,
+    each through the command line (one day each: the building's runs take ~10 s)."""
     from jbc.cli import main
     from jbc.signals import Trajectory
 
@@ -209,6 +199,13 @@ def test_cli_upgrade_simulate_and_compare(model_95, iwec_epw, tmp_path, capsys):
                  "--quiet"]) == 0
     tr = Trajectory.from_hdf5(tmp_path / "sim" / "rb20.h5")
     assert tr.n_steps == 96 and (tmp_path / "sim" / "rb20.png").exists()
+    assert tr.channels[:9] == signals.CONTROLS and "hp_cop" not in tr.channels
+    assert str(tr.datetimes()[0]) == "2017-02-01T00:15:00"
+    assert_allclose(np.asarray(tr.values[:, :9]), trace.u_c[:96], atol=1e-12)
+    res = ClosedLoopResult.of_trajectory(tr)
+    assert res.n_projected == 0 and res.n_fallback == 0
+    with EnergyPlusPlant(model_95) as ep:
+        assert isinstance(ep, Plant) and not ep.jittable and not ep.resumable
     assert "Closed loop on the EnergyPlus plant" in capsys.readouterr().out
     assert main(["compare-plants", "--idf", str(model_95), "--weather", str(iwec_epw), "--days", "1",
                  "--controls", "random", "--out", str(tmp_path / "cmp"), "--quiet"]) == 0

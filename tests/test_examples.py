@@ -17,13 +17,14 @@ in ``...`` is the start of a printed line). So a number in a
 docstring is what the example prints, at the settings the docstring names.
 
 Compilation dominates (each example compiles its own closed-loop or
-open-loop programs, 20-40 s on 2 CPU cores), so the default run keeps the
-differentiable closed loop and checks that every example imports, parses
-its options and quotes a run; the full runs of the examples whose library
-paths other tests already run (rule-based control: ``test_runner``,
-``test_cli``; identification: ``test_readme``; EnergyPlus: ``test_cli``;
-calibration: ``test_calibration``; MPC: ``test_sqp``, ``test_mpc``) are
-marked ``slow``: ``python -m pytest -m slow tests/test_examples.py``.
+open-loop programs, 20-40 s on 2 CPU cores), so the default run checks
+that every example imports, parses its options and quotes a run; the full
+runs, whose library paths other tests already run (rule-based control:
+``test_runner``, ``test_cli``; gradients through the closed loop:
+``test_runner``; identification: ``test_readme``; EnergyPlus:
+``test_cli``; calibration: ``test_calibration``; MPC: ``test_sqp``,
+``test_mpc``), are marked ``slow``:
+``python -m pytest -m slow tests/test_examples.py``.
 """
 
 from __future__ import annotations
@@ -202,6 +203,7 @@ def test_quoted_lines_match_only_within_tolerance():
     assert not _matches(row, "| RB 20 | 6.6 | 1.6e-02 |", rtol=0.1)
 
 
+@pytest.mark.slow  # its library path (grad through `rollout`) is test_runner's; the example compiles four programs
 def test_differentiable_closed_loop(capsys):
     out, printed = run_quoted("differentiable_closed_loop", 0, capsys)
     assert quoted_runs("differentiable_closed_loop")[0].argv[:4] == CLOSED_LOOP_SIZE  # shares the programs

@@ -180,13 +180,13 @@ def test_windows_are_aligned_with_the_truth():
 def test_cli_identify_and_evaluate(tmp_path, capsys):
     from jbc.cli import main
 
+    # the sizes of the README's identification block, whose programs the compilation cache then shares
     path = tmp_path / "m.h5"
-    assert main(["identify", "--points", "300", "--seed", "2", "--block-rows", "10", "--out", str(path),
-                 "--quiet"]) == 0
+    assert main(["identify", "--points", "750", "--seed", "5", "--out", str(path), "--quiet"]) == 0
     model, meta = load_lss_nl(path)
-    assert meta["points"] == 300 and meta["seed"] == 2 and meta["dataset"]["points"] == 300
+    assert meta["points"] == 750 and meta["seed"] == 5 and meta["dataset"]["points"] == 750
     capsys.readouterr()
-    assert main(["evaluate", str(path), "--stop", "01-04", "--paper", "--plot", str(tmp_path / "e.png"),
+    assert main(["evaluate", str(path), "--stop", "01-08", "--paper", "--plot", str(tmp_path / "e.png"),
                  "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "one hour ahead" in out and "one day ahead" in out and "| m " in out and "paper LSS-NL5" in out

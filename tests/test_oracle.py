@@ -77,6 +77,7 @@ def test_oracle_jacobians_match_finite_differences(case):
 
     g = jax.jit(jax.jacfwd(total))(u[:8])
     scale = float(jnp.abs(g).max())
+    total = jax.jit(total)
     for k, j in ((0, 8), (2, 0), (3, 4), (6, 8)):
         e = jnp.zeros_like(u[:8]).at[k, j].set(1e-4)
         fd = (total(u[:8] + e) - total(u[:8] - e)) / 2e-4

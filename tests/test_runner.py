@@ -110,15 +110,34 @@ def test_scan_python_and_python_plant_paths_agree(setup):
     assert isinstance(setup[0], Plant) and isinstance(PythonPlant(), Plant)
 
 
-@pytest.mark.slow  # a compile of its own; rollout under jit and grad also runs in test_examples
-def test_rollout_is_the_scan_and_jits(setup):
+def test_rollout_is_the_scan_jits_and_differentiates(setup):
+    """`rollout` is the runner's scan, under ``jit``, and ``grad`` goes through the controller and the plant:
+    d mean(p_th) / d (curve offset, slope) against central differences (steps of 1e-6: no thermostat or
+    compressor switch moves, so the KPI is smooth there; loosened to 1e-5 relative for the differences'
+    O(eps^2) truncation and round-off)."""
+    from jbc.control.rule_based import HeatingCurve, RuleBased
+
     jax_plant, weather = setup
-    ref = run(RULE_BASED["rb20"], setup, warmup_blocks=0)
-    t0 = ref.trajectory.start_s - 900.0
-    episode = jax_plant.reset(weather, t0, N)
-    _, values, info = jax.jit(rollout, static_argnums=(3,))(RULE_BASED["rb20"], jax_plant, episode, N)
+    rb20 = RULE_BASED["rb20"]
+    ref = run(rb20, setup, warmup_blocks=0)
+    episode = jax_plant.reset(weather, ref.trajectory.start_s - 900.0, N)
+    p_th = plant.PLANT_CHANNELS.index("p_th")
+
+    def mean_p_th(theta):
+        ctl = RuleBased(zone_setpoint_c=rb20.zone_setpoint_c, curve=HeatingCurve(offset_c=theta[0], slope=theta[1]))
+        _, values, info = rollout(ctl, jax_plant, episode, N)
+        return jnp.mean(values[:, p_th]), (values, info)
+
+    theta = jnp.array([rb20.curve.offset_c, rb20.curve.slope])
+    f = jax.jit(mean_p_th)
+    _, (values, info) = f(theta)  # RB 20 itself
     assert values.shape == (N, len(plant.PLANT_CHANNELS)) and info.shape == (N, len(runner_mod.RUN_CHANNELS))
     assert_allclose(values, ref.trajectory.values[:, :len(plant.PLANT_CHANNELS)], rtol=1e-12, atol=1e-10)
+    g, _ = jax.grad(mean_p_th, has_aux=True)(theta)
+    eps = 1e-6
+    fd = np.array([(f(theta.at[i].add(eps))[0] - f(theta.at[i].add(-eps))[0]) / (2 * eps) for i in range(2)])
+    assert np.all(np.abs(np.asarray(g)) > 1e-4)
+    assert_allclose(g, fd, rtol=1e-5, atol=1e-8)
 
 
 def _crash_after_checkpoints(monkeypatch, n):

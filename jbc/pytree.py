@@ -35,13 +35,15 @@ Subclasses are leaves in the design sense: interfaces are
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from typing import Any, TypeVar
 
 import jax
+import numpy as np
 
 from jbc._validation import is_concrete
 
-__all__ = ["Struct", "static_field"]
+__all__ = ["Struct", "digest", "static_field"]
 
 T = TypeVar("T", bound="Struct")
 
@@ -119,3 +121,19 @@ class Struct:
     def replace(self: T, **changes) -> T:
         """A copy with ``changes`` (validated like any new instance)."""
         return dataclasses.replace(self, **changes)
+
+
+def digest(*trees, extra: str = "") -> str:
+    """SHA-256 (hex) of ``trees``: each one's structure (its treedef) and every leaf's dtype, shape and bytes,
+    after ``extra``. What identifies a run's inputs (the runner's checkpoints, a kept run's ``run`` record):
+    equal trees give equal digests in every process; a changed leaf, dtype, shape or structure changes it.
+    Leaves must be concrete (not traced)."""
+    h = hashlib.sha256(extra.encode())
+    for tree in trees:
+        leaves, treedef = jax.tree_util.tree_flatten(tree)
+        h.update(str(treedef).encode())
+        for leaf in leaves:
+            a = np.asarray(leaf)
+            h.update(str(a.dtype).encode() + str(a.shape).encode())
+            h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()

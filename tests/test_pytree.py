@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from jbc._validation import check_range
-from jbc.pytree import Struct, static_field
+from jbc.pytree import Struct, digest, static_field
 from jbc.sims.plant import default_params
 from tests.helpers import assert_allclose
 
@@ -169,3 +171,20 @@ def test_plant_params_with_a_wrong_shape_name_the_field():
     with pytest.raises(ValueError, match=r"EnvelopeParams.c_air_j_per_k: expected shape \[8\], got \[7\]"):
         bad.validate()
     assert p.validate() is p
+
+
+def test_digest_identifies_structure_and_leaves():
+    """`digest` (the runner's checkpoints and kept runs compare by it): equal trees agree, in any process; a
+    changed leaf value, dtype, shape, class or ``extra`` changes it. Its bytes are pinned for one leaf, so a
+    change of the function (which would orphan every checkpoint written so far) fails here."""
+    a = Celsius(jnp.asarray([1.0, 2.0], jnp.float64))
+    assert digest(a, extra="x") == digest(Celsius(np.array([1.0, 2.0])), extra="x")
+    others = [digest(Celsius(jnp.asarray([1.0, 2.5], jnp.float64)), extra="x"),
+              digest(Celsius(jnp.asarray([1.0, 2.0], jnp.float32)), extra="x"),
+              digest(Celsius(jnp.asarray([[1.0, 2.0]], jnp.float64)), extra="x"),
+              digest(Fahrenheit(jnp.asarray([1.0, 2.0], jnp.float64)), extra="x"),
+              digest(a, extra="y"), digest(a, a, extra="x")]
+    assert len({digest(a, extra="x"), *others}) == 1 + len(others)
+    assert digest() == hashlib.sha256(b"").hexdigest()
+    by_hand = hashlib.sha256(b"x" + b"PyTreeDef(*)" + b"float64()" + np.float64(1.0).tobytes()).hexdigest()
+    assert digest(np.float64(1.0), extra="x") == by_hand

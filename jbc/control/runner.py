@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 import time
 import warnings
@@ -55,6 +54,7 @@ from jbc import calendar
 from jbc._hdf5 import atomic_write, open_checked, read_array, write_array
 from jbc._progress import Progress
 from jbc._validation import check_int
+from jbc.pytree import digest
 from jbc.constraints import COMFORT_BAND_C, SAFE_ACTION, AdmissibleSet, band_violation
 from jbc.control.protocol import INFO_CHANNELS, Controller, Forecast, Observation, Status, StepInfo, info_row
 from jbc.signals import CONTROLS, OUTPUTS, Trajectory
@@ -198,18 +198,6 @@ def _advance_jit(plant, inputs, state, u, b):
     return plant.advance(inputs, state, u, b)
 
 
-def _fingerprint(*trees, extra: str) -> str:
-    h = hashlib.sha256(extra.encode())
-    for tree in trees:
-        leaves, treedef = jax.tree_util.tree_flatten(tree)
-        h.update(str(treedef).encode())
-        for leaf in leaves:
-            a = np.asarray(leaf)
-            h.update(str(a.dtype).encode() + str(a.shape).encode())
-            h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()
-
-
 def _save_checkpoint(path: Path, fingerprint: str, next_block: int, carry, rows_values, rows_info,
                      complete: bool, reasons: dict | None = None) -> None:
     # every array with its checksum; "values" also covers next_block and complete (`jbc._hdf5.write_array`)
@@ -351,7 +339,7 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
             # a plant that keeps its state outside Python is no pytree: its forecasts and metadata stand in for it
             trees, about = ((plant,) + trees, "") if plant.resumable else \
                 (trees + (np.asarray(episode.forecast),), f"|{sorted(plant.metadata().items())}")
-            fingerprint = _fingerprint(*trees,
+            fingerprint = digest(*trees,
                                        extra=f"{getattr(controller, 'name', type(controller).__name__)}|{n_blocks}|"
                                              f"{warmup_blocks}|{checkpoint_every}|{admissible}|{use_scan}|{t_run}|"
                                              f"{text}{about}")

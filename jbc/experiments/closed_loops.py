@@ -34,11 +34,12 @@ from jbc import __version__, calendar
 from jbc.constraints import AdmissibleSet
 from jbc.control.mpc import MpcController
 from jbc.control.protocol import Controller
-from jbc.control.runner import ClosedLoopResult, _fingerprint, run_closed_loop, start_seconds
+from jbc.control.runner import ClosedLoopResult, run_closed_loop, start_seconds
 from jbc.eval.diagnostics import format_diagnostics, plot_prediction_diagnostics, prediction_diagnostics
 from jbc.eval.figures import plot_closed_loop, plot_controller_comparison
 from jbc.eval.kpi import ControlKPIs, control_kpis, format_kpi_table, kpis_as_dict
 from jbc.eval.tables import ADMISSIBLE_COLUMN, admissible_label, with_kpi_legend
+from jbc.pytree import digest
 from jbc.signals import Trajectory
 from jbc.sims.interface import CONTROL_STEP_S, Plant
 from jbc.sims.plant.jax_plant import as_weather
@@ -177,7 +178,7 @@ def _run_record(controller: Controller, plant: Plant, w, t_start: float, n_block
     return {"controller": controller.name, "plant": plant.metadata(), "weather": weather_label,
             "start": str(calendar.to_datetime64(t_start, w.location.utc_offset_h)), "blocks": int(n_blocks),
             "warmup_blocks": int(warmup_blocks), "precision": str(jnp.result_type(float)), "jbc": __version__,
-            "inputs_sha256": _fingerprint(*trees, extra=f"{type(controller).__name__}|{text}|{admissible}")}
+            "inputs_sha256": digest(*trees, extra=f"{type(controller).__name__}|{text}|{admissible}")}
 
 
 def _checkpoint_blocks(path: Path) -> int | None:

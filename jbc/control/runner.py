@@ -54,9 +54,9 @@ from jbc import calendar
 from jbc._hdf5 import atomic_write, open_checked, read_array, write_array
 from jbc._progress import Progress
 from jbc._validation import check_int
-from jbc.pytree import digest
 from jbc.constraints import COMFORT_BAND_C, SAFE_ACTION, AdmissibleSet, band_violation
 from jbc.control.protocol import INFO_CHANNELS, Controller, Forecast, Observation, Status, StepInfo, info_row
+from jbc.pytree import digest
 from jbc.signals import CONTROLS, OUTPUTS, Trajectory
 from jbc.sims.interface import CONTROL_STEP_S, FORECAST_CHANNELS, Episode, Plant
 from jbc.sims.plant import PLANT_CHANNELS, PLANT_UNITS
@@ -340,9 +340,9 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
             trees, about = ((plant,) + trees, "") if plant.resumable else \
                 (trees + (np.asarray(episode.forecast),), f"|{sorted(plant.metadata().items())}")
             fingerprint = digest(*trees,
-                                       extra=f"{getattr(controller, 'name', type(controller).__name__)}|{n_blocks}|"
-                                             f"{warmup_blocks}|{checkpoint_every}|{admissible}|{use_scan}|{t_run}|"
-                                             f"{text}{about}")
+                                 extra=f"{getattr(controller, 'name', type(controller).__name__)}|{n_blocks}|"
+                                       f"{warmup_blocks}|{checkpoint_every}|{admissible}|{use_scan}|{t_run}|"
+                                       f"{text}{about}")
             if ckpt.exists():
                 b, carry, v, i, _, reasons = _load_checkpoint(ckpt, fingerprint, carry)
                 values_rows, info_rows = list(v), list(i)

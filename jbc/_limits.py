@@ -13,8 +13,14 @@ from __future__ import annotations
 COMFORT_BAND_C = (19.0, 24.0)
 #: The LSS-NL power model's training data (`jbc.experiments.identification.identify_lss_nl`).
 RIDGE_DATA = ("multisine", "held")
-#: Held-setpoint samples of ``ridge_data="held"`` by default: 59 days from 1 January.
-RIDGE_POINTS = 5664
+#: The LSS-NL ridge's prior means (`jbc.models.kernel_ridge.fit_kernel_ridge`).
+RIDGE_MEANS = ("zero", "constant", "linear")
+#: The LSS-NL power model of ``jbc identify`` where a caller gives none: the ridge on held-setpoint data,
+#: around a linear prior mean, reading the zone temperatures less their means over 4 and 96 blocks.
+#: Chosen on the 1-14 February study (BENCHMARKS.md, "MPC settings"); the paper's is
+#: ``{"ridge_data": "multisine", "ridge_mean": "zero", "memory": ()}`` (`PAPER_POWER_MODEL`).
+POWER_MODEL = {"ridge_data": "held", "ridge_mean": "linear", "memory": (4.0, 96.0)}
+PAPER_POWER_MODEL = {"ridge_data": "multisine", "ridge_mean": "zero", "memory": ()}
 
 
 def n4sid_min_points(order: int, block_rows: int, n_inputs: int) -> int:
@@ -37,3 +43,13 @@ def n4sid_min_points(order: int, block_rows: int, n_inputs: int) -> int:
 def n4sid_max_order(block_rows: int, n_outputs: int) -> int:
     """The largest state dimension N4SID takes at ``block_rows`` block rows: ``n_outputs (block_rows - 1)``."""
     return int(n_outputs) * (int(block_rows) - 1)
+
+#: The closed-loop settings of each model family where a caller gives none: comfort back-off (K), SQP
+#: curvature and QP budget, and the online ``p_th`` bias (blocks; 0: off). Chosen on the 1-14 February
+#: study (BENCHMARKS.md, "MPC settings"): BFGS gave the learned models' closed loops of exact
+#: curvature at 0.6x the step time; the oracle plans with exact curvature, 6 QPs a step.
+MPC_SETTINGS = {
+    "LSS-NL": {"backoff_k": 0.0, "curvature": "bfgs", "max_iter": 12, "power_bias_blocks": 96},
+    "ENC-DEC": {"backoff_k": 0.3, "curvature": "bfgs", "max_iter": 12, "power_bias_blocks": 96},
+    "oracle": {"backoff_k": 0.2, "curvature": "exact", "max_iter": 6, "power_bias_blocks": 0},
+}

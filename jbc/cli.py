@@ -117,6 +117,19 @@ def _number_at_least(minimum: float, what: str):
     return parse
 
 
+def _memory_blocks(text: str) -> float | None:
+    """A memory time constant (blocks, at least 1), or ``none`` (no memory)."""
+    if text.strip().lower() == "none":
+        return None
+    return _number(text, "a finite time constant (blocks, at least 1) or 'none'", minimum=1, strict=False)
+
+
+def _family_defaults(key: str, unit: str = "") -> str:
+    """``jbc._limits.MPC_SETTINGS[*][key]`` as help text."""
+    return ", ".join(f"{family} {values[key]:g}{unit}" if isinstance(values[key], float) else f"{family} {values[key]}"
+                     for family, values in _limits.MPC_SETTINGS.items())
+
+
 def _count_or_words(unit: str, minimum: int, none_word: str):
     """A parser of a whole number of ``unit`` >= ``minimum``, ``none_word`` (None) or ``"auto"``."""
     def parse(text: str):
@@ -390,13 +403,17 @@ def _cmd_identify(args) -> int:
         plant, weather = _data_source(args, stack)
         done = identify_lss_nl(args.points, args.seed, out=args.out, plant=plant, weather=weather, order=args.order,
                                block_rows=args.block_rows, gamma=args.gamma, alpha=args.alpha,
-                               center_targets=args.center_targets, ridge_data=args.ridge_data,
+                               ridge_mean=args.ridge_mean, memory=tuple(t for t in args.memory if t is not None),
+                               ridge_data=args.ridge_data,
                                ridge_points=args.ridge_points, add_data=args.add_data, progress=not args.quiet)
     info, meta = done.info, done.metadata
     print(f"LSS-NL (order {args.order}) on {args.points} points, seed {args.seed}, {meta['plant']} plant: "
           f"spectral radius {float(info.spectral_radius_before):.4f}"
           + (f", stabilized to {float(info.spectral_radius):.4f}" if meta["stabilized"] else "")
-          + (f"; ridge on {args.ridge_points} held-setpoint samples" if args.ridge_data == "held" else "")
+          + (f"; ridge on {meta['ridge_dataset']['points']} held-setpoint samples" if args.ridge_data == "held"
+             else "")
+          + f"; ridge mean {args.ridge_mean}"
+          + (f", memory {'/'.join(f'{t:g}' for t in meta['memory_blocks'])} blocks" if meta["memory_blocks"] else "")
           + "".join(f"; ridge also on {r['samples']} samples of {r['file']}" for r in meta["added_data"])
           + f"; fit {done.fit_s:.1f} s with compile\nmodel: {args.out}")
     return 0
@@ -581,22 +598,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", type=_model_file, required=True,
                    help="a model file: LSS-NL (jbc identify) or ENC-DEC (jbc train); or 'oracle': the JAX plant "
                         "itself with relaxed switching, its state known (the bound for every learned model)")
-    p.add_argument("--backoff", type=_backoff, default=0.0,
-                   help="comfort back-off, K: the optimiser sees [19 + K, 24 - K] (default 0, as the paper)")
+    p.add_argument("--backoff", type=_backoff, default=None,
+                   help="comfort back-off, K: the optimiser sees [19 + K, 24 - K] (default: the model family's, "
+                        f"{_family_defaults('backoff_k', ' K')}; the paper's is 0)")
     p.add_argument("--support-min", type=_number_at_least(0.0, "kernel density"), default=0.0,
                    help="keep each planned block where the model's ridge has training data: a soft lower bound "
                         "on its kernel density (a training point counts 1 at itself; default 0: off, as the paper)")
-    p.add_argument("--power-bias", type=_count("blocks", 0), default=0, metavar="BLOCKS",
+    p.add_argument("--power-bias", type=_count("blocks", 0), default=None, metavar="BLOCKS",
                    help="learn the model's p_th bias online (measured less predicted p_th of the applied blocks, "
-                        "averaged over the last BLOCKS blocks) and add it to the plans; default 0: off, as the paper")
+                        "averaged over the last BLOCKS blocks) and add it to the plans; 0: off, as the paper "
+                        f"(default: the model family's, {_family_defaults('power_bias_blocks')})")
     p.add_argument("--forecast-error", choices=("perfect", "low", "medium", "high"), default="perfect",
                    help="errors of the weather, PV and load forecasts the MPC sees (seeded, growing with lead time "
                         "to day-ahead levels; the plant runs on the true weather); default perfect, as the paper")
     p.add_argument("--forecast-seed", type=_seed, default=0, help="seed of the forecast errors (default 0)")
     p.add_argument("--horizon", type=_count("blocks"), default=96, help="prediction horizon, blocks (default 96)")
-    p.add_argument("--max-iter", type=_count("QPs"), default=12, help="SQP iterations per step (default 12)")
-    p.add_argument("--curvature", choices=("bfgs", "exact", "none"), default="bfgs",
-                   help="SQP curvature: per-block BFGS (default), exact PSD-projected Hessian, or none (SLP)")
+    p.add_argument("--max-iter", type=_count("QPs"), default=None,
+                   help=f"SQP iterations per step (default: the model family's, {_family_defaults('max_iter')})")
+    p.add_argument("--curvature", choices=("bfgs", "exact", "none"), default=None,
+                   help="SQP curvature: per-block BFGS, exact PSD-projected Hessian, or none (SLP) (default: the "
+                        f"model family's, {_family_defaults('curvature')})")
     p.add_argument("--qp-form", choices=("auto", "banded", "condensed"), default="auto",
                    help="the SQP's QPs: the model's states as variables (banded) or whole-horizon Jacobians "
                         "(condensed); auto (default): banded for LSS-NL, condensed for ENC-DEC")
@@ -643,15 +664,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--block-rows", type=_count("block rows", 2), default=20, help="N4SID block rows (default 20)")
     p.add_argument("--gamma", type=_positive("gamma"), default=0.1, help="RBF kernel gamma (default 0.1)")
     p.add_argument("--alpha", type=_positive("alpha"), default=1.0, help="ridge alpha (default 1.0)")
-    p.add_argument("--center-targets", action="store_true",
-                   help="fit the ridge to p_th less its mean (far from the data it predicts the mean, not 0; "
-                        "the paper's ridge does not centre)")
-    p.add_argument("--ridge-data", choices=_limits.RIDGE_DATA, default="multisine",
+    power = _limits.POWER_MODEL
+    p.add_argument("--ridge-mean", choices=_limits.RIDGE_MEANS, default=power["ridge_mean"],
+                   help="the ridge's prior mean, what it predicts far from its data: 'zero' (the paper's), "
+                        "'constant' (the mean of p_th) or 'linear' (a linear fit of p_th; the kernel fits the rest; "
+                        f"default {power['ridge_mean']})")
+    p.add_argument("--memory", type=_memory_blocks, nargs="+", default=list(power["memory"]), metavar="TAU",
+                   help="time constants (15-minute blocks) of zone-temperature means the ridge also reads, so that "
+                        "p_th can depend on the building's recent temperature; 'none' for the paper's model "
+                        f"(default {' '.join(f'{t:g}' for t in power['memory'])})")
+    p.add_argument("--ridge-data", choices=_limits.RIDGE_DATA, default=power["ridge_data"],
                    help="the power model's training data: 'multisine' (the paper's: the linear model's set) or "
                         "'held' (random setpoints held 1-24 h, --ridge-points blocks from 1 January, where p_th "
-                        "settles as it does under an MPC)")
-    p.add_argument("--ridge-points", type=_count("points"), default=_limits.RIDGE_POINTS,
-                   help=f"15-minute samples of --ridge-data held (default {_limits.RIDGE_POINTS}, 59 days)")
+                        f"settles as it does under an MPC; default {power['ridge_data']})")
+    p.add_argument("--ridge-points", type=_count("points"),
+                   help="15-minute samples of --ridge-data held (default: --points)")
     p.add_argument("--add-data", action="append", default=[], metavar="RUN.h5",
                    help="closed-loop re-identification: add a trajectory file's samples (jbc mpc / jbc simulate "
                         "output) to the ridge's training set; the linear model stays the multisine's (repeatable)")

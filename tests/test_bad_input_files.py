@@ -340,6 +340,18 @@ def test_model_of_version_1_still_loads(model_file, tmp_path):
         load_lss_nl(old)
 
 
+def test_model_of_version_3_loads_without_memory_or_linear_mean(model_file, tmp_path):
+    """A version-3 file (before the ridge's linear mean and the memory): no ``coef``, no ``memory_blocks``."""
+    old = _copy(model_file, tmp_path, "v3.h5")
+    with h5py.File(old, "a") as f:
+        f.attrs["format_version"] = 3
+        del f["params/.ridge.coef"]
+        del f.attrs["memory_blocks"]
+    model, _ = load_lss_nl(old)
+    assert model.memory_blocks == () and np.shape(model.ridge.coef) == () and float(model.ridge.coef) == 0.0
+    np.testing.assert_array_equal(model.ridge.dual_coef, load_lss_nl(model_file)[0].ridge.dual_coef)
+
+
 def test_building_a_model_from_bad_arrays_fails_the_same_way():
     good = _model()
     r = good.ridge

@@ -125,8 +125,9 @@ def test_identify_with_a_held_setpoint_ridge(weather_calls, tmp_path, capsys):
     from jbc.cli import main
     from jbc.models import load_lss_nl
 
-    common = ["--points", str(BLOCKS), "--block-rows", "5", "--seed", "3", "--center-targets", "--quiet"]
-    assert main(["identify", *common, "--out", str(tmp_path / "m.h5")]) == 0
+    common = ["--points", str(BLOCKS), "--block-rows", "5", "--seed", "3", "--ridge-mean", "constant", "--memory",
+              "none", "--quiet"]
+    assert main(["identify", *common, "--ridge-data", "multisine", "--out", str(tmp_path / "m.h5")]) == 0
     assert main(["identify", *common, "--ridge-data", "held", "--ridge-points", "192",
                  "--out", str(tmp_path / "held.h5")]) == 0
     assert "ridge on 192 held-setpoint samples" in capsys.readouterr().out

@@ -227,8 +227,13 @@ def test_jbc_mpc_builds_the_enc_dec_controller_with_condensed_qps(tmp_path, mode
 
     path = tmp_path / "enc_dec1.h5"
     ed.save_enc_dec(model, path)
-    label, controller = mpc_controller(path, backoff_k=1.0)
+    label, controller = mpc_controller(path, backoff_k=1.0, power_bias_blocks=0)
     assert label == "mpc_enc_dec1_backoff1"
+    # without settings, the ENC-DEC family's (jbc._limits.MPC_SETTINGS)
+    label, chosen = mpc_controller(path)
+    assert label == "mpc_enc_dec1_backoff0_3_bias96"
+    assert (chosen.config.backoff_k, chosen.power_bias_blocks, chosen.settings.curvature,
+            chosen.settings.max_iter) == (0.3, 96, "bfgs", 12)
     assert controller.predictor.params["head"]["out"]["kernel"].dtype == jnp.float64  # the SQP's precision
     s = controller.settings
     assert (s.qp_form, s.reduced_order, s.jacobian_lags, s.backend.direct_solve_method) == \

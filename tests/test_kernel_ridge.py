@@ -245,7 +245,7 @@ def test_bad_input_errors(data):
 
 def test_centred_targets_match_sklearn_on_centred_targets_and_decay_to_the_mean(data):
     x, y, xq = data
-    model = fit_kernel_ridge(jnp.asarray(x), jnp.asarray(y), center=True)
+    model = fit_kernel_ridge(jnp.asarray(x), jnp.asarray(y), mean="constant")
     mean = y.mean(axis=0)
     _, ref = sk_fit_predict(x, y - mean, xq)
     # the same Cholesky solve as the uncentred case (see the tolerance of the sklearn test above)
@@ -254,3 +254,24 @@ def test_centred_targets_match_sklearn_on_centred_targets_and_decay_to_the_mean(
     far = jnp.asarray(x[:1] + 1e3)  # far from every centre: the kernel vanishes
     assert_allclose(predict(model, far)[0], mean, rtol=1e-12)
     assert_allclose(predict(fit_kernel_ridge(jnp.asarray(x), jnp.asarray(y)), far)[0], 0.0, atol=1e-12)
+
+
+def test_linear_mean_matches_sklearn_ridge_then_kernel_ridge_and_follows_the_trend_far_away(data):
+    from sklearn.linear_model import Ridge
+
+    x, y, xq = data
+    model = fit_kernel_ridge(jnp.asarray(x), jnp.asarray(y), mean="linear")
+    sc = StandardScaler().fit(x)
+    lin = Ridge(alpha=1.0).fit(sc.transform(x), y)  # unpenalised intercept, penalty alpha on the slopes
+    _, ref = sk_fit_predict(x, y - lin.predict(sc.transform(x)), xq)
+    # the linear solve is a (d+1) x (d+1) normal-equation system with a condition number of about
+    # N (standardised features): its error is far below the kernel solve's (see the sklearn test)
+    assert_allclose(model.offset, lin.intercept_, rtol=1e-9)
+    assert_allclose(model.coef, lin.coef_.T, rtol=1e-8, atol=1e-10)
+    assert_allclose(predict(model, jnp.asarray(xq)), ref + lin.predict(sc.transform(xq)), rtol=1e-9, atol=1e-9)
+    far = x[:1] + 1e3  # the kernel vanishes: the prediction is the linear trend
+    assert_allclose(predict(model, jnp.asarray(far)), lin.predict(sc.transform(far)), rtol=1e-9)
+    grad = predict_grad(model, jnp.asarray(xq[0]))
+    assert_allclose(grad, jax.jacfwd(lambda q: predict(model, q))(jnp.asarray(xq[0])), rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="mean: expected one of"):
+        fit_kernel_ridge(jnp.asarray(x), jnp.asarray(y), mean="centred")

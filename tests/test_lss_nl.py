@@ -185,6 +185,10 @@ def test_cli_identify_and_evaluate(tmp_path, capsys):
     assert main(["identify", "--points", "750", "--seed", "5", "--out", str(path), "--quiet"]) == 0
     model, meta = load_lss_nl(path)
     assert meta["points"] == 750 and meta["seed"] == 5 and meta["dataset"]["points"] == 750
+    # the chosen power model (jbc._limits.POWER_MODEL): held-setpoint data of the instance's size, a linear
+    # prior mean, zone-temperature means over 4 and 96 blocks (their burn-in of 288 blocks dropped)
+    assert (meta["ridge_data"], meta["ridge_dataset"]["points"], meta["ridge_mean"]) == ("held", 750, "linear")
+    assert model.memory_blocks == (4.0, 96.0) and model.ridge.x_train.shape == (750 - 288, 36)
     capsys.readouterr()
     assert main(["evaluate", str(path), "--stop", "01-08", "--paper", "--plot", str(tmp_path / "e.png"),
                  "--quiet"]) == 0
@@ -193,3 +197,103 @@ def test_cli_identify_and_evaluate(tmp_path, capsys):
     assert (tmp_path / "e.png").exists()
     assert main(["evaluate", str(tmp_path / "missing.h5")]) == 2
     assert main(["identify", "--plant", "energyplus", "--out", str(path)]) == 2
+
+
+# --- memory: zone-temperature means the ridge reads ----------------------------------------------------
+
+MEMORY = (4.0, 24.0)
+
+
+def _ema(y, tau, m0):
+    """NumPy reference of `memory_means`: the mean before each block, then the one after the last."""
+    m, out = np.array(m0, float), []
+    for y_k in y:
+        out.append(m.copy())
+        m = m + (y_k - m) / tau
+    return np.array(out), m
+
+
+@pytest.fixture(scope="module")
+def with_memory(data):
+    _, u, y, _ = data
+    # a p_th that depends on how far the zones are from their 24-block mean (a slow mass)
+    m24, _ = _ema(y, 24.0, y[0])
+    z = 2.0 + np.tanh(u[:, :1]) + 2.0 * np.tanh(np.mean(y - m24, axis=1, keepdims=True))
+    model, _ = fit_lss_nl(_trajectory(u, y, z), order=4, block_rows=10, ridge_mean="linear", memory=MEMORY)
+    return model, z
+
+
+def test_memory_model_predicts_what_its_recursion_steps_and_its_means_follow_the_reference(with_memory, data):
+    model, z = with_memory
+    _, u, y, _ = data
+    assert model.memory_blocks == MEMORY and model.state_size == 4 + 16
+    assert model.ridge.x_train.shape == (900 - 72, 36)  # burn-in: three of the longest time constant
+    past = jnp.asarray(np.concatenate([u, y, z], axis=1)[100:196])
+    state = model.init_state(past)
+    assert state.shape == (20,)
+    # the means start at the window's mean and follow the observed zone temperatures
+    for j, tau in enumerate(MEMORY):
+        _, m_ref = _ema(y[100:196], tau, y[100:196].mean(axis=0))
+        assert_allclose(state[4 + 8 * j:12 + 8 * j], m_ref, rtol=1e-12)
+    u_f = jnp.asarray(u[196:244])
+    yy, zz = model.predict(state, u_f)
+    def step(s, u_k):
+        s, y_k, z_k = model.step(s, u_k)
+        return s, (y_k, z_k)
+
+    _, (ys, zs) = jax.lax.scan(step, state, u_f)  # the recursion, block by block
+    assert_allclose(ys, yy, rtol=1e-12)
+    assert_allclose(zs, zz, rtol=1e-10)
+    yj, zj = jax.jit(lambda m, s, v: m.predict(s, v))(model, state, u_f)
+    assert_allclose(zj, zz, rtol=1e-12)
+    # memory helps on this p_th: the same linear model with a ridge of the same data without memory fits it worse
+    plain = model.replace(memory_blocks=(), ridge=kr.fit_kernel_ridge(np.concatenate([u, y], 1)[72:], z[72:],
+                                                                      mean="linear"))
+    err = lambda m: float(forecast.forecast_errors(m, _trajectory(u, y, z), 48, n_past=96).mae_p)  # noqa: E731
+    assert err(model) < 0.85 * err(plain), (err(model), err(plain))  # measured 0.076 against 0.101 kW
+
+
+def test_memory_model_jacobian_vmap_support_and_file(with_memory, data, tmp_path):
+    model, z = with_memory
+    _, u, y, _ = data
+    past = jnp.asarray(np.concatenate([u, y, z], axis=1)[:96])
+    state, u_f = model.init_state(past), jnp.asarray(u[96:120])
+
+    @jax.jit
+    def cost(v):
+        yv, zv = model.predict(state, v)
+        return jnp.sum(zv) + 1e-3 * jnp.sum(yv ** 2)
+
+    g = jax.jit(jax.grad(cost))(u_f)
+    for k, c in ((2, 8), (20, 0)):
+        e = jnp.zeros_like(u_f).at[k, c].set(1.0)
+        fd = (cost(u_f + 1e-6 * e) - cost(u_f - 1e-6 * e)) / 2e-6
+        # central differences: O(h^2) truncation plus rounding of about eps |cost| / h = 3e-8 (|cost| ~ 130)
+        assert float(g[k, c]) == pytest.approx(float(fd), rel=1e-6, abs=1e-7)
+    m2 = model.replace(ridge=model.ridge.replace(dual_coef=1.2 * model.ridge.dual_coef), linear=model.linear.replace(
+        B=0.9 * model.linear.B))
+    zs = jax.vmap(lambda m: m.predict(m.init_state(past), u_f)[1])(stack([model, m2]))
+    assert_allclose(zs[1], m2.predict(m2.init_state(past), u_f)[1], rtol=1e-10)
+    # the support is the density of the training points' (u, y) columns
+    w = np.concatenate([u[5], y[5]])
+    xs = (w - np.asarray(model.ridge.x_scaler.mean[:20])) / np.asarray(model.ridge.x_scaler.scale[:20])
+    ref = np.exp(-0.1 * np.sum((np.asarray(model.ridge.x_train[:, :20]) - xs) ** 2, axis=1)).sum()
+    assert float(model.support(jnp.asarray(u[5]), jnp.asarray(y[5]))) == pytest.approx(ref, rel=1e-10)
+    save_lss_nl(model, tmp_path / "m.h5")
+    back, _ = load_lss_nl(tmp_path / "m.h5")
+    assert back.memory_blocks == MEMORY
+    assert_allclose(back.predict(state, u_f)[1], model.predict(state, u_f)[1], rtol=0, atol=0)
+
+
+def test_memory_refuses_bad_time_constants_and_short_data(data):
+    _, u, y, z = data
+    traj = _trajectory(u, y, z)
+    with pytest.raises(ValueError, match="memory: expected time constants of at least 1 block"):
+        fit_lss_nl(traj, order=4, block_rows=10, memory=(0.5,))
+    with pytest.raises(ValueError, match="burn-in"):
+        fit_lss_nl(traj, order=4, block_rows=10, memory=(400.0,))
+    model = fit_lss_nl(traj, order=4, block_rows=10)[0]
+    with pytest.raises(ValueError, match="LssNl.memory_blocks"):
+        model.replace(memory_blocks=(float("nan"),))
+    with pytest.raises(ValueError, match=r"LssNl.predict: state: expected shape \[4\]"):
+        model.predict(jnp.zeros(20), jnp.zeros((3, N_U)))

@@ -281,8 +281,10 @@ def test_cli_mpc_runs_and_refuses_bad_input(tmp_path, capsys):
                  "--days", "0.05", "--warmup-days", "1.02", "--out", str(out), "--quiet"])
     printed = capsys.readouterr()
     assert code == 0, printed.err
-    assert "| MPC m" in printed.out and (out / "mpc_m.h5").is_file() and (out / "kpis.md").is_file()
-    assert not (out / "mpc_m.checkpoint.h5").exists()  # removed once the run is written
+    # the LSS-NL family's defaults (jbc._limits.MPC_SETTINGS): no back-off, the online power bias over 96 blocks
+    assert "| MPC m (p_th bias over 96 blocks)" in printed.out
+    assert (out / "mpc_m_bias96.h5").is_file() and (out / "kpis.md").is_file()
+    assert not (out / "mpc_m_bias96.checkpoint.h5").exists()  # removed once the run is written
     assert main(["mpc", "--model", str(tmp_path / "absent.h5"), "--out", str(out)]) == 2
     assert "no such file" in capsys.readouterr().err
     assert main(["mpc", "--model", str(model), "--backoff", "-1", "--out", str(out)]) == 2

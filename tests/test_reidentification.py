@@ -43,12 +43,13 @@ def test_added_samples_refit_the_ridge_only(fitted, tmp_path):
     for i, traj in enumerate(added):
         paths.append(tmp_path / f"run{i}.h5")
         traj.to_hdf5(paths[-1])
-    samples, records = closed_loop_samples(paths)
+    sets, records = closed_loop_samples(paths)
     assert [r["samples"] for r in records] == [120, 80]
-    assert_allclose(samples[0], np.concatenate([np.asarray(t.array(signals.MODEL_INPUTS)) for t in added]),
-                    rtol=0, atol=0)
+    for (u, _, _), traj in zip(sets, added):  # one sequence per file
+        assert_allclose(u, np.asarray(traj.array(signals.MODEL_INPUTS)), rtol=0, atol=0)
+    samples = [np.concatenate(group) for group in zip(*sets)]  # pooled
 
-    refit = refit_ridge(model, training_arrays(training), samples, gamma=0.1, alpha=1.0)
+    refit = refit_ridge(model, training_arrays(training), *sets, gamma=0.1, alpha=1.0)
     u0, y0, z0 = training_arrays(training)
     w = np.concatenate([np.concatenate([u0, y0], axis=1), np.concatenate(samples[:2], axis=1)])
     expected = kr.fit_kernel_ridge(w, np.concatenate([z0, samples[2]]), gamma=0.1, alpha=1.0)

@@ -18,9 +18,10 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
-from jbc._limits import RIDGE_DATA, RIDGE_POINTS, n4sid_max_order, n4sid_min_points
+from jbc._limits import POWER_MODEL, RIDGE_DATA, n4sid_max_order, n4sid_min_points
 from jbc._validation import check_int
 from jbc.eval.forecast import ForecastErrors, evaluate_models
 from jbc.experiments import datasets
@@ -65,8 +66,9 @@ class Identified:
 
 def identify_lss_nl(points: int, seed: int, *, out: str | Path, plant: Plant | None = None, weather=None,
                     order: int = 8, block_rows: int = 20, gamma: float = 0.1, alpha: float = 1.0,
-                    center_targets: bool = False, ridge_data: str = "multisine", ridge_points: int = RIDGE_POINTS,
-                    add_data=(), progress: bool = False) -> Identified:
+                    ridge_mean: str = POWER_MODEL["ridge_mean"], memory: tuple[float, ...] = POWER_MODEL["memory"],
+                    ridge_data: str = POWER_MODEL["ridge_data"], ridge_points: int | None = None, add_data=(),
+                    progress: bool = False) -> Identified:
     """The paper's multisine training set of ``points`` blocks, an LSS-NL fit on it, written to ``out``.
 
     Args:
@@ -74,10 +76,12 @@ def identify_lss_nl(points: int, seed: int, *, out: str | Path, plant: Plant | N
       out: the model file (HDF5, `jbc.models.save_lss_nl`).
       plant: where the data come from (default: the JAX plant).
       weather: a `Weather` or EPW path instead of the seeded synthetic default.
-      order, block_rows, gamma, alpha, center_targets: `jbc.models.fit_lss_nl`'s.
+      order, block_rows, gamma, alpha, ridge_mean, memory: `jbc.models.fit_lss_nl`'s.
       ridge_data: the power model's training data: ``"multisine"`` (the paper's: the linear model's set)
-        or ``"held"`` (`jbc.experiments.datasets.ridge_training_set` of ``ridge_points`` blocks, same
-        seed; the linear model stays the multisine's).
+        or ``"held"`` (`jbc.experiments.datasets.ridge_training_set` of ``ridge_points`` blocks, by
+        default ``points``: the instance's data budget; same seed; the linear model stays the multisine's).
+        ``ridge_data``, ``ridge_mean`` and ``memory`` default to `jbc._limits.POWER_MODEL` (the chosen
+        power model); ``jbc._limits.PAPER_POWER_MODEL`` is the paper's.
       add_data: closed-loop trajectory files (`closed_loop_samples`) whose samples join the ridge's
         training set (closed-loop re-identification); the linear model stays the multisine's.
       progress: a progress bar over data generation.
@@ -98,20 +102,22 @@ def identify_lss_nl(points: int, seed: int, *, out: str | Path, plant: Plant | N
     if ridge_data not in RIDGE_DATA:
         raise ValueError(f"identify_lss_nl: ridge_data: expected one of {RIDGE_DATA}, got {ridge_data!r}")
     if ridge_data == "held":
-        ridge_points = check_int("ridge_points", ridge_points, 2, where="identify_lss_nl")
+        ridge_points = check_int("ridge_points", points if ridge_points is None else ridge_points, 2,
+                                 where="identify_lss_nl")
     extra = closed_loop_samples(add_data) if add_data else None
     traj, meta = datasets.lssnl_training_set(points, seed, weather=weather, plant=plant, progress=progress)
     held = (datasets.ridge_training_set(ridge_points, seed, weather=weather, plant=plant, progress=progress)
             if ridge_data == "held" else None)
     tic = time.perf_counter()
     model, info = fit_lss_nl(traj, order=order, block_rows=block_rows, gamma=gamma, alpha=alpha,
-                             center_targets=center_targets)
+                             ridge_mean=ridge_mean, memory=memory)
     if held is not None or extra is not None:
-        sets = [training_arrays(traj if held is None else held.trajectory)] + ([] if extra is None else [extra[0]])
-        model = refit_ridge(model, *sets, gamma=gamma, alpha=alpha, center_targets=center_targets)
+        sets = [training_arrays(traj if held is None else held.trajectory)] + ([] if extra is None else extra[0])
+        model = refit_ridge(model, *sets, gamma=gamma, alpha=alpha, ridge_mean=ridge_mean)
     fit_s = time.perf_counter() - tic
     metadata = {"model": "LSS-NL", "points": points, "seed": seed, "order": order, "block_rows": block_rows,
-                "gamma": gamma, "alpha": alpha, "center_targets": center_targets, "ridge_data": ridge_data,
+                "gamma": gamma, "alpha": alpha, "ridge_mean": ridge_mean, "memory_blocks": list(model.memory_blocks),
+                "ridge_data": ridge_data,
                 "ridge_dataset": None if held is None else held.meta, "plant": meta["plant"],
                 "spectral_radius_before": float(info.spectral_radius_before), "stabilized": bool(info.stabilized),
                 "fit_wall_s_with_compile": fit_s, "dataset": meta,
@@ -120,11 +126,12 @@ def identify_lss_nl(points: int, seed: int, *, out: str | Path, plant: Plant | N
     return Identified(model, info, metadata, fit_s)
 
 
-def closed_loop_samples(paths) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], list[dict]]:
-    """The recorded samples of closed-loop trajectory files (``jbc simulate`` / ``jbc mpc`` outputs), pooled.
+def closed_loop_samples(paths) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], list[dict]]:
+    """The recorded samples of closed-loop trajectory files (``jbc simulate`` / ``jbc mpc`` outputs).
 
-    Returns ``(u [N, 12], y [N, 8], z [N, 1])`` (`jbc.signals.MODEL_INPUTS`, `OUTPUTS`, `NONLINEAR`;
-    float64) over all files, and per file ``{"file", "samples", "start_s"}`` for the model's metadata.
+    Returns per file ``(u [N, 12], y [N, 8], z [N, 1])`` (`jbc.signals.MODEL_INPUTS`, `OUTPUTS`,
+    `NONLINEAR`; float64; each file its own sequence, for a model with memory) and
+    ``{"file", "samples", "start_s"}`` for the model's metadata.
 
     Raises:
       FileNotFoundError: a file is missing.
@@ -151,22 +158,27 @@ def closed_loop_samples(paths) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray
         records.append({"file": path.name, "samples": int(arrays[0].shape[0]), "start_s": float(traj.start_s)})
     if not parts:
         raise ValueError("--add-data: expected at least one trajectory file")
-    return tuple(np.concatenate(group) for group in zip(*parts)), records
+    return [tuple(p) for p in parts], records
 
 
 def refit_ridge(model: LssNl, *samples, gamma: float = 0.1, alpha: float = 1.0,
-                center_targets: bool = False) -> LssNl:
-    """``model`` with its ridge refitted on the pooled ``samples``, each ``(u [N, 12], y [N, 8], z [N, 1])``.
+                ridge_mean: str = "zero") -> LssNl:
+    """``model`` with its ridge refitted on the pooled ``samples``, each a sequence ``(u [N, 12], y [N, 8],
+    z [N, 1])`` (the power features of a model with memory run along each sequence on its own,
+    `jbc.models.lss_nl.training_features`).
 
     Closed-loop re-identification: closed-loop data teach the power model where the MPC operates.
     The linear model keeps its open-loop (multisine) identification, since closed-loop data carry
     the controller's feedback and bias a subspace fit.
     """
     from jbc.models import kernel_ridge as kr
+    from jbc.models.lss_nl import memory_burn_in, training_features
 
-    w = np.concatenate([np.concatenate([np.asarray(u), np.asarray(y)], axis=1) for u, y, _ in samples])
-    z = np.concatenate([np.asarray(z) for _, _, z in samples])
-    return model.replace(ridge=kr.fit_kernel_ridge(w, z, gamma=gamma, alpha=alpha, center=center_targets))
+    burn = memory_burn_in(model.memory_blocks)
+    w = np.concatenate([np.asarray(training_features(model.memory_blocks, jnp.asarray(u, jnp.float64),
+                                                     jnp.asarray(y, jnp.float64))) for u, y, _ in samples])
+    z = np.concatenate([np.asarray(z)[burn:] for _, _, z in samples])
+    return model.replace(ridge=kr.fit_kernel_ridge(w, z, gamma=gamma, alpha=alpha, mean=ridge_mean))
 
 
 def model_labels(paths) -> list[str]:

@@ -14,6 +14,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from jbc._limits import MPC_SETTINGS
 from jbc.control.mpc import MpcController
 from jbc.control.oracle import DEFAULT_TANK_WIDTH_K, DEFAULT_ZONE_WIDTH_K, oracle_for_run
 from jbc.models.files import load_model
@@ -22,7 +23,14 @@ from jbc.sims.forecast_error import forecast_error_level
 from jbc.solvers.mpc_problem import MpcConfig, MpcProblem
 from jbc.solvers.sqp import SqpSettings
 
-__all__ = ["mpc_controller", "oracle_controller", "problem_after_rule_based", "run_label"]
+__all__ = ["SETTINGS", "mpc_controller", "oracle_controller", "problem_after_rule_based", "run_label"]
+
+SETTINGS = MPC_SETTINGS  # the closed-loop settings of each model family (`jbc._limits.MPC_SETTINGS`)
+
+
+def _settings(family: str, **given) -> dict:
+    """``SETTINGS[family]`` with the ``given`` values that are not None."""
+    return SETTINGS[family] | {k: v for k, v in given.items() if v is not None}
 
 
 def run_label(model_path, backoff_k: float, support_min: float = 0.0, power_bias_blocks: int = 0,
@@ -42,13 +50,16 @@ def _label(stem: str, backoff_k: float, support_min: float, power_bias_blocks: i
                if forecast_error != "perfect" else ""))
 
 
-def mpc_controller(model_path, *, backoff_k: float = 0.0, support_min: float = 0.0, horizon: int = 96,
-                   max_iter: int = 12, curvature: str = "bfgs", rho: float = 100.0,
+def mpc_controller(model_path, *, backoff_k: float | None = None, support_min: float = 0.0, horizon: int = 96,
+                   max_iter: int | None = None, curvature: str | None = None, rho: float = 100.0,
                    qp_form: str = "auto", jacobian_lags: int | None | str = "auto",
-                   reduced_order: int | None | str = "auto", power_bias_blocks: int = 0,
+                   reduced_order: int | None | str = "auto", power_bias_blocks: int | None = None,
                    forecast_error: str = "perfect", forecast_seed: int = 0,
                    name: str | None = None) -> tuple[str, MpcController]:
     """``(run label, controller)`` of the MPC with the model in ``model_path``.
+
+    ``backoff_k``, ``max_iter``, ``curvature``, ``power_bias_blocks``: None takes the model family's
+    `SETTINGS`.
 
     ``name``: the controller's name in tables (default ``"MPC <model stem>"`` with its options).
 
@@ -69,7 +80,11 @@ def mpc_controller(model_path, *, backoff_k: float = 0.0, support_min: float = 0
     """
     model, _ = load_model(model_path)
     n_past = 96
-    if type(model).__name__ == "EncDec":
+    family = "ENC-DEC" if type(model).__name__ == "EncDec" else "LSS-NL"
+    chosen = _settings(family, backoff_k=backoff_k, max_iter=max_iter, curvature=curvature,
+                       power_bias_blocks=power_bias_blocks)
+    backoff_k, power_bias_blocks = chosen["backoff_k"], chosen["power_bias_blocks"]
+    if family == "ENC-DEC":
         model = model.astype(jnp.float64)  # the SQP works in float64; the model was trained in float32
         n_past = max(n_past, int(model.n_past))
         qp_form = "condensed" if qp_form == "auto" else qp_form
@@ -78,8 +93,8 @@ def mpc_controller(model_path, *, backoff_k: float = 0.0, support_min: float = 0
     qp_form = "banded" if qp_form == "auto" else qp_form
     jacobian_lags = None if jacobian_lags == "auto" else jacobian_lags
     reduced_order = None if reduced_order == "auto" else reduced_order
-    settings = SqpSettings(max_iter=max_iter, curvature=curvature, qp_form=qp_form, jacobian_lags=jacobian_lags,
-                           reduced_order=reduced_order)
+    settings = SqpSettings(max_iter=chosen["max_iter"], curvature=chosen["curvature"], qp_form=qp_form,
+                           jacobian_lags=jacobian_lags, reduced_order=reduced_order)
     return _controller(model, Path(model_path).stem, n_past, settings, backoff_k=backoff_k, support_min=support_min,
                        horizon=horizon, rho=rho, power_bias_blocks=power_bias_blocks, forecast_error=forecast_error,
                        forecast_seed=forecast_seed, name=name)
@@ -100,9 +115,10 @@ def _controller(model, stem: str, n_past: int, settings: SqpSettings, *, backoff
 
 
 def oracle_controller(plant, weather, *, start: str = "02-01", days: float = 59.0, warmup_days: float = 7.0,
-                      backoff_k: float = 0.0, horizon: int = 96, max_iter: int = 12, curvature: str = "bfgs",
-                      rho: float = 100.0, qp_form: str = "auto", zone_width_k: float = DEFAULT_ZONE_WIDTH_K,
-                      tank_width_k: float = DEFAULT_TANK_WIDTH_K, power_bias_blocks: int = 0,
+                      backoff_k: float | None = None, horizon: int = 96, max_iter: int | None = None,
+                      curvature: str | None = None, rho: float = 100.0, qp_form: str = "auto",
+                      zone_width_k: float = DEFAULT_ZONE_WIDTH_K, tank_width_k: float = DEFAULT_TANK_WIDTH_K,
+                      power_bias_blocks: int | None = None,
                       forecast_error: str = "perfect", forecast_seed: int = 0,
                       name: str | None = None) -> tuple[str, MpcController]:
     """``(run label, controller)`` of the oracle MPC for the run `run_controllers` makes of these arguments.
@@ -110,9 +126,12 @@ def oracle_controller(plant, weather, *, start: str = "02-01", days: float = 59.
     The predictor is the plant itself, relaxed (`jbc.control.oracle`), on the run's own drivers; it reads
     the plant's state at every block. ``plant`` must be the JAX plant the run uses, ``weather``, ``start``,
     ``days`` and ``warmup_days`` the run's. ``qp_form`` ``"auto"`` is banded (the oracle's 35 states).
-    ``name``: as `mpc_controller`'s.
+    ``name``: as `mpc_controller`'s. ``backoff_k``, ``max_iter``, ``curvature``, ``power_bias_blocks``:
+    None takes ``SETTINGS["oracle"]``.
     ``forecast_error``, ``forecast_seed``: as `mpc_controller`'s (label and name only).
     """
+    chosen = _settings("oracle", backoff_k=backoff_k, max_iter=max_iter, curvature=curvature,
+                       power_bias_blocks=power_bias_blocks)
     from jbc.control.runner import start_seconds
     from jbc.experiments.closed_loops import days_to_blocks
     from jbc.sims.interface import CONTROL_STEP_S
@@ -123,9 +142,10 @@ def oracle_controller(plant, weather, *, start: str = "02-01", days: float = 59.
     t_run = start_seconds(start, w) - n_warm * CONTROL_STEP_S
     model = oracle_for_run(plant, w, t_run, n_warm + days_to_blocks("days", days), horizon=horizon,
                            zone_width_k=zone_width_k, tank_width_k=tank_width_k)
-    settings = SqpSettings(max_iter=max_iter, curvature=curvature, qp_form="banded" if qp_form == "auto" else qp_form)
-    return _controller(model, "oracle", 1, settings, backoff_k=backoff_k, support_min=0.0, horizon=horizon, rho=rho,
-                       power_bias_blocks=power_bias_blocks, forecast_error=forecast_error,
+    settings = SqpSettings(max_iter=chosen["max_iter"], curvature=chosen["curvature"],
+                           qp_form="banded" if qp_form == "auto" else qp_form)
+    return _controller(model, "oracle", 1, settings, backoff_k=chosen["backoff_k"], support_min=0.0, horizon=horizon,
+                       rho=rho, power_bias_blocks=chosen["power_bias_blocks"], forecast_error=forecast_error,
                        forecast_seed=forecast_seed, name=name)
 
 

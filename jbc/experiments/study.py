@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jbc._limits import POWER_MODEL
 from jbc.experiments.pipeline import Stage, StageContext, code_version, plan, run_stages
 
 __all__ = ["PAPER_TABLE2", "PROFILES", "Profile", "reproduce", "study_stages"]
@@ -73,7 +74,8 @@ class Profile:
       weather_seed: the synthetic Barcelona weather of the closed loops (the paper's 2017 stand-in).
       lssnl_points: multisine samples of each LSS-NL instance, one per instance (paper: 4000, 4000,
         2000, 2000, 750); instance ``i`` from seed ``i``.
-      ridge_data, ridge_points, center_targets: the LSS-NL power model's data and centring (`identify_lss_nl`).
+      ridge_data, ridge_points, ridge_mean, memory: the LSS-NL power model's data (held-setpoint samples:
+        by default each instance's ``lssnl_points``), prior mean and memory (`identify_lss_nl`).
       encdec_instances, encdec_config, encdec_years, encdec_iterations, encdec_learning_rate, encdec_n_past:
         ENC-DEC instances, size (``"small"``/``"paper"``), training years, iterations, Adam's rate and
         encoder length (paper: 5, ``"paper"``, 7 years, 3e4-8e4 iterations, 1e-4, 96 blocks).
@@ -83,7 +85,8 @@ class Profile:
       mpc_lssnl, mpc_encdec: how many instances of each family run in closed loop (the first ones).
       oracle: whether the oracle MPC runs.
       lssnl_mpc, encdec_mpc, oracle_mpc: `mpc_controller` / `oracle_controller` keyword arguments per
-        family (back-off, curvature, QP budget, the online power bias).
+        family (back-off, curvature, QP budget, the online power bias) over the family's
+        `jbc.experiments.mpc_runs.SETTINGS`.
       uncertainty_families, uncertainty_levels, uncertainty_seed: the families (``"LSS-NL"``,
         ``"ENC-DEC"``) whose first MPC runs again under each forecast-error level, the levels, and the
         errors' seed.
@@ -93,9 +96,10 @@ class Profile:
     plant: str = "jax"
     weather_seed: int = 0
     lssnl_points: tuple[int, ...] = (4000, 4000, 2000, 2000, 750)
-    ridge_data: str = "multisine"
-    ridge_points: int = 5664
-    center_targets: bool = False
+    ridge_data: str = POWER_MODEL["ridge_data"]
+    ridge_points: int | None = None
+    ridge_mean: str = POWER_MODEL["ridge_mean"]
+    memory: tuple[float, ...] = POWER_MODEL["memory"]
     encdec_instances: int = 5
     encdec_config: str = "paper"
     encdec_years: int = 7
@@ -111,7 +115,7 @@ class Profile:
     oracle: bool = True
     lssnl_mpc: dict = dataclasses.field(default_factory=dict)
     encdec_mpc: dict = dataclasses.field(default_factory=dict)
-    oracle_mpc: dict = dataclasses.field(default_factory=lambda: {"curvature": "exact", "max_iter": 6})
+    oracle_mpc: dict = dataclasses.field(default_factory=dict)
     uncertainty_families: tuple[str, ...] = ("LSS-NL", "ENC-DEC")
     uncertainty_levels: tuple[str, ...] = ("low", "medium", "high")
     uncertainty_seed: int = 0
@@ -159,7 +163,7 @@ PROFILES = {
     "quick": Profile("quick", lssnl_points=(2000, 750), encdec_instances=2, encdec_config="small",
                      encdec_years=1, encdec_iterations=1500, encdec_learning_rate=1e-3, encdec_n_past=48,
                      test_stop="02-01", days=2.0, warmup_days=1.0, mpc_lssnl=1, mpc_encdec=1,
-                     encdec_mpc={"max_iter": 6}, oracle_mpc={"curvature": "exact", "max_iter": 4},
+                     encdec_mpc={"max_iter": 6}, oracle_mpc={"max_iter": 4},
                      uncertainty_families=("LSS-NL",)),
 }
 
@@ -234,13 +238,14 @@ def _run_lssnl(profile: Profile, ctx: StageContext) -> dict:
             with _plant(profile) as plant:
                 identify_lss_nl(points, i, out=path, plant=plant, weather=_data_weather(profile),
                                 ridge_data=profile.ridge_data, ridge_points=profile.ridge_points,
-                                center_targets=profile.center_targets, progress=ctx.progress)
+                                ridge_mean=profile.ridge_mean, memory=profile.memory,
+                                progress=ctx.progress)
         files[f"LSS-NL{i}"] = path.name
     return {"files": files}
 
 
 def _stage_lssnl(profile: Profile):
-    opts = {k: getattr(profile, k) for k in ("lssnl_points", "ridge_data", "ridge_points", "center_targets")}
+    opts = {k: getattr(profile, k) for k in ("lssnl_points", "ridge_data", "ridge_points", "ridge_mean", "memory")}
     opts |= _plant_options(profile)
     estimate = sum(25.0 * max(1.0, n / 2000) for n in profile.lssnl_points)
     return Stage("lssnl", functools.partial(_run_lssnl, profile), opts, estimate_s=estimate,

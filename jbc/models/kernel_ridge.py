@@ -13,11 +13,18 @@ on standardised features (the `Standardizer` is part of the model), with the
 paper's ``gamma = 0.1`` and ``alpha = 1.0`` as defaults. This is exactly
 scikit-learn's ``KernelRidge(kernel="rbf", gamma=0.1, alpha=1.0)`` fitted on
 ``StandardScaler``-transformed features: targets are neither centred nor
-scaled, so far from the data the prediction decays to 0. With
-``center=True`` the regression is on the targets less their mean, which is
-added back (``offset``): far from the data the prediction decays to the
-mean instead (an optimiser then finds no "free" regions where the data are
-sparse).
+scaled, so far from the data the prediction decays to 0 (``mean="zero"``).
+Two prior means keep predictions physical where the data are sparse (an
+optimiser then finds no "free" regions there): ``mean="constant"`` regresses
+the targets less their mean, which is added back (``offset``), so far from
+the data the prediction decays to the mean; ``mean="linear"`` first fits a
+ridge-regularised linear function of the standardised features (``offset``
+and ``coef``, penalty ``alpha`` on the slopes) and the kernel regresses its
+residuals, so far from the data the prediction follows the linear trend:
+
+.. math::
+
+    z(w) = b + w_s^\top \beta + \sum_i c_i \, \varphi(w_i, w).
 
 Everything is pure JAX and written for one instance: `fit_kernel_ridge` is
 jittable and vmappable over several datasets of one size, `predict` and
@@ -31,11 +38,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import cho_factor, cho_solve
 
+from jbc._limits import RIDGE_MEANS as MEANS
 from jbc._validation import check_array, check_range, is_concrete
 from jbc.models.scaling import Standardizer, fit_standardizer, identity_standardizer
 from jbc.pytree import Struct
 
-__all__ = ["KernelRidge", "fit_kernel_ridge", "predict", "predict_grad", "rbf_kernel", "support"]
+__all__ = ["MEANS", "KernelRidge", "fit_kernel_ridge", "predict", "predict_grad", "rbf_kernel", "support"]
 
 _HIGHEST = jax.lax.Precision.HIGHEST  # no TF32/bf16 passes in the distance products
 
@@ -49,8 +57,10 @@ class KernelRidge(Struct):
       gamma: kernel width ``gamma`` (scalar array), in standardised units.
       x_scaler: maps raw features to standardised ones (the identity when
         fitted with ``standardize=False``).
-      offset: added to every prediction, ``[k]`` (the targets' mean when fitted with
-        ``center=True``) or a scalar; 0 by default.
+      offset: added to every prediction, ``[k]`` (the targets' mean with ``mean="constant"``, the
+        intercept with ``mean="linear"``) or a scalar; 0 by default.
+      coef: the linear mean's slopes on the standardised features ``[d, k]`` (``mean="linear"``) or a
+        scalar 0 (no linear term; the default).
     """
 
     x_train: jax.Array
@@ -58,6 +68,7 @@ class KernelRidge(Struct):
     gamma: jax.Array
     x_scaler: Standardizer
     offset: jax.Array = 0.0
+    coef: jax.Array = 0.0
 
     @property
     def n_features(self) -> int:
@@ -93,7 +104,11 @@ class KernelRidge(Struct):
         if tuple(np.shape(self.offset)) not in ((), batch + (k,)):
             raise ValueError(f"KernelRidge.offset: expected a scalar or shape {list(batch + (k,))} (one per target), "
                              f"got {list(np.shape(self.offset))}")
+        if tuple(np.shape(self.coef)) not in ((), batch + (d, k)):
+            raise ValueError(f"KernelRidge.coef: expected a scalar or shape {list(batch + (d, k))} (one slope per "
+                             f"feature and target), got {list(np.shape(self.coef))}")
         check_array("KernelRidge", "offset", self.offset)
+        check_array("KernelRidge", "coef", self.coef)
         check_array("KernelRidge", "x_train", self.x_train)
         check_array("KernelRidge", "dual_coef", self.dual_coef)
         check_range("KernelRidge", "gamma", self.gamma, 0.0, float("inf"), lo_open=True, hi_open=True)
@@ -141,7 +156,7 @@ def _as_float64(name: str, v) -> jax.Array:
 
 
 def fit_kernel_ridge(x: jax.Array, y: jax.Array, *, gamma=0.1, alpha=1.0,
-                     standardize: bool = True, center: bool = False) -> KernelRidge:
+                     standardize: bool = True, mean: str = "zero") -> KernelRidge:
     """Fit ``c = (K + alpha I)^{-1} y`` in closed form by Cholesky.
 
     With ``standardize`` the features are standardised first (the scaler is
@@ -159,7 +174,8 @@ def fit_kernel_ridge(x: jax.Array, y: jax.Array, *, gamma=0.1, alpha=1.0,
       gamma: RBF width, > 0, in standardised units (paper: 0.1).
       alpha: ridge penalty, > 0 (paper: 1.0).
       standardize: standardise ``x`` as ``StandardScaler`` would (static).
-      center: regress ``y - mean(y)`` and keep the mean as ``offset`` (static; module docstring).
+      mean: the prior mean the kernel regresses around (static; module docstring): ``"zero"``
+        (scikit-learn's), ``"constant"`` (the targets' mean) or ``"linear"`` (a ridge-regularised linear fit).
 
     Returns:
       The fitted `KernelRidge` (``dual_coef`` is ``[N, k]`` even for 1-D ``y``).
@@ -179,6 +195,8 @@ def fit_kernel_ridge(x: jax.Array, y: jax.Array, *, gamma=0.1, alpha=1.0,
                          f"(the rows of x), got shape {y.shape}")
     gamma = jnp.asarray(gamma, x.dtype)
     alpha = jnp.asarray(alpha, x.dtype)
+    if mean not in MEANS:
+        raise ValueError(f"fit_kernel_ridge: mean: expected one of {MEANS}, got {mean!r}")
     if gamma.ndim or alpha.ndim:
         raise ValueError(f"gamma, alpha: expected scalars, got shapes {gamma.shape}, {alpha.shape}")
     check_range("fit_kernel_ridge", "gamma", gamma, 0.0, float("inf"), lo_open=True, hi_open=True)
@@ -189,11 +207,21 @@ def fit_kernel_ridge(x: jax.Array, y: jax.Array, *, gamma=0.1, alpha=1.0,
         if not bool(jnp.all(jnp.isfinite(y))):
             raise ValueError("y: expected finite values, found NaN or inf")
 
-    return _fit(x, y, gamma, alpha, standardize=standardize, center=center)
+    return _fit(x, y, gamma, alpha, standardize=standardize, mean=mean)
 
 
-@jax.jit(static_argnames=("standardize", "center"))
-def _fit(x, y, gamma, alpha, *, standardize: bool, center: bool) -> KernelRidge:
+def _linear_mean(x_s, y, alpha):
+    """Intercept ``[k]`` and slopes ``[d, k]`` of ``y ~ b + x_s beta``, penalty ``alpha ||beta||^2``."""
+    n, d = x_s.shape
+    X = jnp.concatenate([jnp.ones((n, 1), x_s.dtype), x_s], axis=1)
+    penalty = jnp.diag(jnp.concatenate([jnp.zeros(1, x_s.dtype), jnp.full(d, alpha, x_s.dtype)]))
+    G = jnp.matmul(X.T, X, precision=_HIGHEST) + penalty
+    beta = cho_solve(cho_factor(G, lower=True), jnp.matmul(X.T, y, precision=_HIGHEST))
+    return beta[0], beta[1:]
+
+
+@jax.jit(static_argnames=("standardize", "mean"))
+def _fit(x, y, gamma, alpha, *, standardize: bool, mean: str) -> KernelRidge:
     # one compiled program per shape for eager callers; inlined under an outer jit or vmap
     scaler = fit_standardizer(x) if standardize else identity_standardizer(x.shape[1], x.dtype)
     x_s = scaler.transform(x)
@@ -201,9 +229,15 @@ def _fit(x, y, gamma, alpha, *, standardize: bool, center: bool) -> KernelRidge:
     K = rbf_kernel(x_s, x_s, gamma)
     # sklearn zeroes the diagonal distances of a Gram matrix: K_ii = 1 exactly
     K = K.at[jnp.arange(n), jnp.arange(n)].set(1.0 + alpha)
-    offset = jnp.mean(y, axis=0) if center else jnp.zeros(y.shape[1], y.dtype)
-    c = cho_solve(cho_factor(K, lower=True), y - offset)
-    return KernelRidge(x_train=x_s, dual_coef=c, gamma=gamma, x_scaler=scaler, offset=offset)
+    if mean == "linear":
+        offset, coef = _linear_mean(x_s, y, alpha)
+        prior = offset + jnp.matmul(x_s, coef, precision=_HIGHEST)
+    else:
+        offset = jnp.mean(y, axis=0) if mean == "constant" else jnp.zeros(y.shape[1], y.dtype)
+        coef = jnp.zeros((), y.dtype)
+        prior = offset
+    c = cho_solve(cho_factor(K, lower=True), y - prior)
+    return KernelRidge(x_train=x_s, dual_coef=c, gamma=gamma, x_scaler=scaler, offset=offset, coef=coef)
 
 
 def _check_query(model: KernelRidge, x: jax.Array) -> jax.Array:
@@ -228,8 +262,15 @@ def predict(model: KernelRidge, x: jax.Array) -> jax.Array:
     lead = x.shape[:-1]
     x_s = model.x_scaler.transform(x.reshape(-1, model.n_features))
     K = rbf_kernel(x_s, model.x_train, model.gamma)  # [M, N]
-    z = jnp.matmul(K, model.dual_coef, precision=_HIGHEST) + model.offset
+    z = jnp.matmul(K, model.dual_coef, precision=_HIGHEST) + model.offset + _linear(model, x_s)
     return z.reshape(*lead, model.n_targets)
+
+
+def _linear(model: KernelRidge, x_s: jax.Array) -> jax.Array:
+    """The linear mean's slope term ``x_s coef`` ``[M, k]`` (0 without one)."""
+    if jnp.ndim(model.coef) == 0:
+        return model.coef
+    return jnp.matmul(x_s, model.coef, precision=_HIGHEST)
 
 
 def support(model: KernelRidge, x: jax.Array) -> jax.Array:
@@ -237,7 +278,7 @@ def support(model: KernelRidge, x: jax.Array) -> jax.Array:
 
     The kernel density (unnormalised: a training point counts 1 at itself,
     and the value is at most N) of raw features ``x [..., d]``. Where it is
-    small the prediction decays to ``offset`` whatever the true value, so an
+    small the prediction decays to its prior mean whatever the true value, so an
     optimiser can keep its inputs where the model has seen data
     (`jbc.solvers.mpc_problem.MpcConfig.support_min`). Pure and differentiable.
     """
@@ -250,7 +291,7 @@ def support(model: KernelRidge, x: jax.Array) -> jax.Array:
 def predict_grad(model: KernelRidge, x: jax.Array) -> jax.Array:
     """Analytic Jacobian ``dz/dx`` ``[k, d]`` at one raw point ``x [d]``.
 
-    ``dz/dx = sum_i c_i (-2 gamma) (x_s - x_i) exp(-gamma ||x_s - x_i||^2) / scale``,
+    ``dz/dx = (coef^T + sum_i c_i (-2 gamma) (x_s - x_i) exp(-gamma ||x_s - x_i||^2)) / scale``,
     with the differences formed directly (no cancellation). Equal to
     ``jax.jacfwd(predict, argnums=1)``; `vmap` over points for a batch.
 
@@ -266,4 +307,6 @@ def predict_grad(model: KernelRidge, x: jax.Array) -> jax.Array:
     phi = jnp.exp(-model.gamma * jnp.sum(jnp.square(diff), axis=-1))  # [N]
     g_s = -2.0 * model.gamma * jnp.einsum("nk,n,nd->kd", model.dual_coef, phi, diff,
                                           precision=_HIGHEST)
+    if jnp.ndim(model.coef):
+        g_s = g_s + model.coef.T
     return g_s / model.x_scaler.scale

@@ -188,6 +188,9 @@ def casadi_nlp(problem):
     from jbc.constraints import HP_INDEX, TANK_INDICES
 
     m = problem.predictor
+    if m.memory_blocks or np.ndim(m.ridge.coef):
+        raise ValueError("the CasADi NLP writes the paper's LSS-NL only (no memory, no linear ridge mean); "
+                         "run with --skip-ipopt for this model")
     A, B, C, D = (np.asarray(getattr(m.linear, k)) for k in "ABCD")
     mu_u, sg_u = np.asarray(m.u_scaler.mean), np.asarray(m.u_scaler.scale)
     mu_y, sg_y = np.asarray(m.y_scaler.mean), np.asarray(m.y_scaler.scale)
@@ -406,7 +409,9 @@ def main(argv=None):
     rows = run_sqp(problem, args.repeats)
     if not args.skip_levers:
         rows.update(run_levers(problem, args.repeats))
-    if not args.skip_ipopt:
+    if not args.skip_ipopt and (model.memory_blocks or np.ndim(model.ridge.coef)):
+        print("IPOPT skipped: the CasADi NLP writes the paper's LSS-NL only (no memory, no linear ridge mean)")
+    elif not args.skip_ipopt:
         rows["CasADi + IPOPT, exact Hessian"] = run_ipopt(problem)
     if not args.skip_slsqp:
         rows["scipy SLSQP, 12 iterations"] = run_slsqp(problem)

@@ -185,9 +185,9 @@ def test_rb20_february_march_matches_the_trace(model_95, iwec_epw, trace):
     assert max(abs(d) for d in dz) < 0.05
 
 
-def test_cli_upgrade_simulate_and_compare(model_95, iwec_epw, trace, tmp_path, capsys):
-    """The upgrade, a rule-based closed loop (RB 20 gives the trace's controls) and the plant comparison,
-    each through the command line (one day each: the building's runs take ~10 s)."""
+def test_cli_upgrade_and_simulate(model_95, iwec_epw, trace, tmp_path, capsys):
+    """The upgrade and a rule-based closed loop (RB 20 gives the trace's controls), each through the command
+    line (one day: the building's runs take ~10 s)."""
     from jbc.cli import main
     from jbc.signals import Trajectory
 
@@ -207,11 +207,18 @@ def test_cli_upgrade_simulate_and_compare(model_95, iwec_epw, trace, tmp_path, c
     with EnergyPlusPlant(model_95) as ep:
         assert isinstance(ep, Plant) and not ep.jittable and not ep.resumable
     assert "Closed loop on the EnergyPlus plant" in capsys.readouterr().out
+    assert main(["simulate", "--plant", "energyplus", "--out", str(tmp_path / "x")]) == 2
+    assert "--idf" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # another EnergyPlus run and a JAX one (about 15 s); the suite's EnergyPlus runs are above
+def test_cli_compare_plants(model_95, iwec_epw, tmp_path, capsys):
+    from jbc.cli import main
+    from jbc.signals import Trajectory
+
     assert main(["compare-plants", "--idf", str(model_95), "--weather", str(iwec_epw), "--days", "1",
                  "--controls", "random", "--out", str(tmp_path / "cmp"), "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "| random" in out and (tmp_path / "cmp" / "random.png").exists()
     assert Trajectory.from_hdf5(tmp_path / "cmp" / "random_energyplus.h5").n_steps == 96
-    assert main(["simulate", "--plant", "energyplus", "--out", str(tmp_path / "x")]) == 2
-    assert "--idf" in capsys.readouterr().err
     assert main(["compare-plants", "--idf", str(model_95), "--weather", str(iwec_epw), "--controls", "rb7"]) == 2

@@ -102,3 +102,26 @@ def test_cli_dry_run_lists_the_stages(tmp_path, capsys):
         assert code == 0 and "rb19_5" in out and "mpc_oracle" not in out
     else:
         assert code == 2 and "energyplus" in capsys.readouterr().err
+
+
+def test_findings_give_the_runs_measured_reasons():
+    """A finding against the paper names the model's own bias in the loop where its diagnostics measured one."""
+    from jbc.eval.report import KNOWN_REASONS, comparisons
+
+    def row(p, c, **diag):
+        return {"kpis": {"grid_exchange_kw": p, "comfort_violation_k": c}, **diag}
+
+    rows = {"RB 19": row(5.5, 2.3), "RB 19.5": row(5.9, 0.06), "RB 20": row(6.3, 0.0), "RB 21": row(7.2, 0.0),
+            "LSS-NL1": row(4.9, 0.09, t_zone_bias_k=-0.14, p_el_bias_kw=-0.42),
+            "ENC-DEC1": row(5.6, 1.16, t_zone_bias_k=0.75, p_el_bias_kw=-0.04)}
+    found = {f: (ok, why) for f, ok, why in comparisons(rows, None, short=True)}
+    ok, why = found["every ENC-DEC MPC keeps C at most about 0.1 K (the paper's largest: 0.105)"]
+    assert not ok and "ENC-DEC1's applied blocks predicted the zones 0.75 K warmer" in why
+    assert KNOWN_REASONS["short_loops"] in why
+    assert found["every LSS-NL MPC keeps C at most about 0.1 K (the paper's largest: 0.105)"] == (True, "")
+    ok, why = found["RB 19 keeps C near the paper's 0.135 K"]
+    assert not ok and why == KNOWN_REASONS["rb19_comfort"]
+    rows["LSS-NL1"] = row(6.5, 0.05, t_zone_bias_k=0.0, p_el_bias_kw=-2.0)
+    ok, why = dict((f, (o, w)) for f, o, w in comparisons(rows, None))["every LSS-NL MPC uses less grid energy P "
+                                                                       "than RB 19.5"]
+    assert not ok and "p_el 2.00 kW below what the plant drew" in why

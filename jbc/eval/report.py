@@ -28,8 +28,8 @@ KNOWN_REASONS = {
     "rb19_comfort": "our zones settle just below a 19 degC setpoint, where the paper's stay above it: the "
                     "thermostat's band sits below its setpoint, as in the EnergyPlus model's own thermostat "
                     "(issue 24 note, item 5)",
-    "mpc_vs_rb": "a learned model underestimates the heat pump's power where the MPC operates, so its plans "
-                 "are not the cheap ones they look (issue 24 note: per-step diagnostics, the lever study)",
+    "mpc_vs_rb": "a learned model that underestimates the heat pump's power where the MPC operates makes plans "
+                 "that are not the cheap ones they look (BENCHMARKS.md, \"MPC settings\": the lever study)",
     "short_loops": "the quick profile's closed loops are two days after a one-day warm-up: KPIs of so short a "
                    "run move with the weather of those days",
 }
@@ -203,9 +203,30 @@ def closed_loop_figures(rows: Mapping[str, Mapping], files: Mapping[str, Path], 
     return paths
 
 
+def _measured(rows: Mapping[str, Mapping], names, what: str) -> str:
+    """What the runs' own per-step diagnostics say about ``what`` (``"P"`` or ``"C"``) for ``names``."""
+    parts = []
+    for n in names:
+        t, e = rows[n].get("t_zone_bias_k"), rows[n].get("p_el_bias_kw")
+        if what == "C" and t is not None and abs(t) >= 0.1:
+            parts.append(f"{n}'s applied blocks predicted the zones {abs(t):.2f} K "
+                         f"{'warmer' if t > 0 else 'colder'} than the plant made them")
+        elif what == "P" and e is not None and abs(e) >= 0.5:
+            parts.append(f"{n}'s applied blocks predicted p_el {abs(e):.2f} kW {'above' if e > 0 else 'below'} "
+                         "what the plant drew")
+    return "; ".join(parts) + (" (per-step diagnostics, kpis.md of the run)" if parts else "")
+
+
 def comparisons(rows: Mapping[str, Mapping], errors: Mapping[str, Mapping] | None, *,
                 short: bool = False) -> list[tuple[str, bool | None, str]]:
-    """The paper's findings checked on ours: ``(finding, agrees (None: not measured), reason if not)``."""
+    """The paper's findings checked on ours: ``(finding, agrees (None: not measured), reason if not)``.
+
+    A reason comes from the runs' own diagnostics where they measured one (a model's bias in the
+    loop), else from `KNOWN_REASONS`.
+    """
+    def reason(*texts: str) -> str:
+        return ". ".join(t for t in texts if t)
+
     def p(n):
         return rows[n]["kpis"]["grid_exchange_kw"]
 
@@ -223,18 +244,21 @@ def comparisons(rows: Mapping[str, Mapping], errors: Mapping[str, Mapping] | Non
         out.append(("RB 19 keeps C near the paper's 0.135 K", ok, "" if ok else KNOWN_REASONS["rb19_comfort"]))
     for f in ("LSS-NL", "ENC-DEC"):
         if fam[f] and "RB 19.5" in rows:
-            ok = all(p(n) < p("RB 19.5") for n in fam[f])
-            out.append((f"every {f} MPC uses less grid energy P than RB 19.5", ok,
-                        "" if ok else KNOWN_REASONS["mpc_vs_rb"]))
-            ok = all(c(n) <= 0.11 for n in fam[f])
-            out.append((f"every {f} MPC keeps C at most about 0.1 K (the paper's largest: 0.105)", ok, ""))
+            worse = [n for n in fam[f] if p(n) >= p("RB 19.5")]
+            out.append((f"every {f} MPC uses less grid energy P than RB 19.5", not worse,
+                        reason(_measured(rows, worse, "P") or KNOWN_REASONS["mpc_vs_rb"],
+                               KNOWN_REASONS["short_loops"] * short) if worse else ""))
+            out_of_band = [n for n in fam[f] if c(n) > 0.11]
+            out.append((f"every {f} MPC keeps C at most about 0.1 K (the paper's largest: 0.105)", not out_of_band,
+                        reason(_measured(rows, out_of_band, "C"), KNOWN_REASONS["short_loops"] * short)
+                        if out_of_band else ""))
     if fam["LSS-NL"] and fam["ENC-DEC"]:
         ok = np.mean([p(n) for n in fam["LSS-NL"]]) < np.mean([p(n) for n in fam["ENC-DEC"]])
         out.append(("LSS-NL MPCs use less P than ENC-DEC MPCs (paper: 3.61-3.94 against 4.03-4.42 kW)", ok,
                     "" if ok else KNOWN_REASONS["mpc_vs_rb"]))
         ok = np.mean([c(n) for n in fam["ENC-DEC"]]) < np.mean([c(n) for n in fam["LSS-NL"]])
         out.append(("ENC-DEC MPCs keep comfort better than LSS-NL MPCs (mean C)", ok,
-                    "" if ok else KNOWN_REASONS["short_loops"] * short))
+                    "" if ok else reason(_measured(rows, fam["ENC-DEC"], "C"), KNOWN_REASONS["short_loops"] * short)))
     if "oracle" in rows and "RB 19.5" in rows:
         ok = p("oracle") < p("RB 19.5") and c("oracle") <= 0.11
         out.append(("the oracle MPC (not in the paper) beats RB 19.5 on P at C at most about 0.1 K", ok, ""))

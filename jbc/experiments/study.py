@@ -345,6 +345,11 @@ def _run_summary(runs) -> dict:
             row["median_step_s"] = float(np.median(np.asarray(tr["solve_time_s"])))
             status = np.asarray(tr["solver_status"]).astype(int)
             row["solver_status"] = {str(s): int(n) for s, n in zip(*np.unique(status, return_counts=True))}
+            if "predicted_p_el" in tr.channels:  # an MPC's per-step predictions: its model's biases in the loop
+                from jbc.eval.diagnostics import prediction_diagnostics
+
+                d = prediction_diagnostics(tr)
+                row["p_el_bias_kw"], row["t_zone_bias_k"] = d.p_el_bias, d.t_zone_bias
         out[name] = row
     return out
 

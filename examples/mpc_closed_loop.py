@@ -19,27 +19,32 @@ the MPC's trajectory (HDF5), its closed-loop figure, its predictions
 against the plant (``mpc_predictions.png``) and the controllers compared
 (``controllers.png``).
 
-What the numbers show. In the run quoted below (a 750-point model, a
-24-block horizon, six hours) the MPC exchanges 5.39 kW with the grid,
-less than RB 19.5, 20 and 21 (5.74 to 7.67 kW), only because it leaves
-the comfort band: C 2.13 K, where those three keep it (0.055 K or less).
-It expected 0.19 kW of grid exchange per applied block where the plant
-drew 5.39 kW, and zones 0.88 K warmer than they were. This MPC does not
-yet beat rule-based control.
+What the numbers show. The model and the controller are `jbc identify`'s
+and `jbc mpc`'s defaults (a power model with memory, the online power
+bias). In the run quoted below (a 750-point model, a 24-block horizon, six
+hours after a day) the MPC exchanges 5.12 kW with the grid, less than RB
+19.5, 20 and 21 (5.74 to 7.67 kW), but only because it leaves the comfort
+band: C 0.85 K, where those three keep it (0.055 K or less). Its power
+model is close (it expected 5.67 kW of grid exchange per applied block
+where the plant drew 5.12 kW); its temperature model is not: it predicted
+the zones 0.72 K warmer than they were, so plans at the band's lower edge
+leave it. The defaults of the 1-day run are no better (C 0.83 K, the same
++0.70 K). With the paper's largest instance (4000 points) and a week of
+warm-up the same settings beat RB 19.5 over 1-14 February at 0.83x its
+grid exchange and C 0.049 K (BENCHMARKS.md, "MPC settings"):
+``--model`` takes such a file.
 
 Which numbers the test checks. The MPC's numbers depend on the identified
 model, and the identification at its default settings is not a
-continuous function of its data: over five runs (this one, three with
-the training data changed by 1e-12, relative, and one with XLA's CPU code
-for SSE4.2 instead of AVX2) the MPC's P ranged from 5.09 to 5.83 kW, its
-C from 1.69 to 2.25 K, its zone temperature bias from +0.68 to +0.91 K,
-and the verdict stayed. So the lines quoted are those that do not depend
-on the model (the rule-based runs) and the verdict.
+continuous function of its data (over five runs of the paper's model the
+MPC's P ranged from 5.09 to 5.83 kW and its C from 1.69 to 2.25 K, the
+verdict unchanged). So the lines quoted are those that do not depend on
+the model (the rule-based runs) and the verdict.
 
 Run from the repository root::
 
     python examples/mpc_closed_loop.py                          # identify a small model, 1 day after 1 day
-    python examples/mpc_closed_loop.py --model model.h5 --days 7 --backoff 0.5
+    python examples/mpc_closed_loop.py --model model.h5 --days 7 --warmup-days 7
 
 ``python examples/mpc_closed_loop.py --days 0.25 --warmup-days 1.05 --horizon 24`` printed (float64; a line
 ending in ``...`` is the start of the printed line)::
@@ -68,11 +73,9 @@ from jbc.control.rule_based import RULE_BASED
 from jbc.eval.diagnostics import format_diagnostics, plot_prediction_diagnostics, prediction_diagnostics
 from jbc.eval.figures import plot_closed_loop, plot_controller_comparison
 from jbc.eval.kpi import ControlKPIs, control_kpis, format_kpi_table
-from jbc.experiments import lssnl_training_set
-from jbc.models import fit_lss_nl, load_lss_nl
+from jbc.experiments import identify_lss_nl, mpc_controller
 from jbc.sims.plant import JaxPlant
 from jbc.sims.weather import synthetic_weather
-from jbc.solvers import MpcConfig
 
 #: A run keeps comfort when its mean comfort violation C (K, summed over the 8 zones) is at most this: the
 #: paper's MPC runs reached 0.005-0.105 K over February and March, its RB 19.5 0.0035 K and RB 19 0.135 K.
@@ -81,13 +84,15 @@ COMFORT_KEPT_K = 0.1
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--model", type=Path, default=None, help="an LSS-NL model file (default: identify 750 points)")
+    p.add_argument("--model", type=Path, default=None,
+                   help="an LSS-NL model file (default: identify one on 750 points, jbc identify's settings)")
     p.add_argument("--days", type=float, default=1.0, help="recorded days (default 1)")
     p.add_argument("--warmup-days", type=float, default=1.0,
                    help="closed-loop days before, unrecorded (default 1: the controller's observed past fills)")
     p.add_argument("--start", default="02-10", help="first recorded day (default 02-10)")
     p.add_argument("--horizon", type=int, default=96, help="prediction horizon in blocks (default 96)")
-    p.add_argument("--backoff", type=float, default=0.0, help="comfort back-off, K (default 0)")
+    p.add_argument("--backoff", type=float, default=None,
+                   help="comfort back-off, K (default: the LSS-NL family's, jbc._limits.MPC_SETTINGS)")
     p.add_argument("--out", type=Path, default=Path("out/examples/mpc_closed_loop"),
                    help="folder for the MPC's trajectory and the figures (default %(default)s)")
     return p.parse_args(argv)
@@ -124,13 +129,14 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    if args.model is not None:
-        model, _ = load_lss_nl(args.model)
-    else:
-        model, _ = fit_lss_nl(lssnl_training_set(750, 5, progress=False)[0])
+    model_path = args.model
+    if model_path is None:  # jbc identify's power model: held-setpoint data, a linear prior mean, memory
+        model_path = out / "lssnl.h5"
+        identify_lss_nl(750, 5, out=model_path)
     weather = synthetic_weather("barcelona", seed=0, years=1)
     n, warm = int(round(args.days * 96)), int(round(args.warmup_days * 96))
-    mpc = MpcController(model, horizon=args.horizon, config=MpcConfig(backoff_k=args.backoff))
+    # jbc mpc's controller: the family's back-off, BFGS, 12 QPs and the online power bias
+    _, mpc = mpc_controller(model_path, horizon=args.horizon, backoff_k=args.backoff, name="MPC")
     tic = time.perf_counter()
     res = run_closed_loop(mpc, JaxPlant(), weather, start=args.start, n_blocks=n, warmup_blocks=warm, progress=True)
     wall = time.perf_counter() - tic
@@ -155,7 +161,8 @@ def main(argv=None) -> dict:
 
     files = {"trajectory": out / "mpc.h5", "figure": out / "mpc.png", "predictions": out / "mpc_predictions.png",
              "comparison": out / "controllers.png"}
-    tr.to_hdf5(files["trajectory"], attrs={"controller": mpc.name, "horizon": mpc.horizon, "backoff_k": args.backoff})
+    tr.to_hdf5(files["trajectory"], attrs={"controller": mpc.name, "horizon": mpc.horizon,
+                                           "backoff_k": float(mpc.config.backoff_k)})
     plot_closed_loop(tr, files["figure"], title=f"{mpc.name} on the JAX plant, {period}")
     plot_prediction_diagnostics(diagnostics, files["predictions"], title=f"{mpc.name}: predicted against the plant")
     plot_controller_comparison(kpis, files["comparison"], title=f"Controllers on the JAX plant, {period}")

@@ -447,11 +447,15 @@ def _cmd_evaluate(args) -> int:
     from jbc.experiments import datasets
     from jbc.experiments.identification import PAPER_ENCDEC, PAPER_LSSNL, evaluate_files, model_labels
 
-    # before the test set is made: a missing model file or one given twice
+    # before the test set is made: a missing model file, one given twice, or one that does not load
     missing = [str(p) for p in args.models if not p.is_file()]
     if missing:
         raise ValueError(f"MODEL.h5: no such file {', '.join(missing)}")
     model_labels(args.models)
+    from jbc.models.files import load_model
+
+    for path in args.models:
+        load_model(path)
     if args.test_data is not None:
         test, _ = datasets.load_dataset(args.test_data)
         source = f"test set {Path(args.test_data).name}"

@@ -352,6 +352,8 @@ def test_evaluate_refuses_one_file_twice_and_missing_files(tmp_path, capsys):
     assert_one_error(["evaluate", tmp_path / "m.h5", tmp_path / "m.h5"], capsys, "evaluate", "is given twice")
     assert_one_error(["evaluate", tmp_path / "m.h5", tmp_path / "nope.h5"], capsys, "evaluate",
                      f"MODEL.h5: no such file {tmp_path / 'nope.h5'}")
+    # a file that does not load is refused before the test set is made (no plant runs: no progress output)
+    assert_one_error(["evaluate", tmp_path / "m.h5"], capsys, "evaluate", "is not a readable HDF5 file")
 
 
 def test_evaluate_prints_a_row_per_model_and_names_a_nan_model(tmp_path, capsys, monkeypatch):
@@ -372,6 +374,7 @@ def test_evaluate_prints_a_row_per_model_and_names_a_nan_model(tmp_path, capsys,
     test = types.SimpleNamespace(n_steps=96, datetimes=lambda: [np.datetime64("2017-01-01T00:15")])
     monkeypatch.setattr("jbc.experiments.datasets.load_dataset", lambda path: (test, {}))
     monkeypatch.setattr(identification, "load_model", lambda path: (str(path), {}))
+    monkeypatch.setattr("jbc.models.files.load_model", lambda path: (str(path), {}))  # the check before the test set
     monkeypatch.setattr(identification, "evaluate_models", evaluate_models)
     status, out, err = run(["evaluate", tmp_path / "m.h5", tmp_path / "other/m.h5", "--test-data",
                             tmp_path / "test.h5"], capsys)

@@ -168,7 +168,6 @@ class LssNl(Struct):
         order = np.shape(self.linear.A)[-1]
         return state[:order], state[order:].reshape(self.n_memory, N_Y)
 
-
     def step(self, state: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """One block of `predict`: ``(next state [state_size], y [8] degC, z [1] kW)`` for inputs ``u [12]``.
 

@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 
 from jbc import signals  # noqa: E402
 from jbc.models import kernel_ridge as kr  # noqa: E402
-from jbc.models.lss_nl import memory_burn_in, training_features  # noqa: E402
+from jbc.models.lss_nl import memory_burn_in, ridge_training_data, training_features  # noqa: E402
 from jbc.signals import Trajectory  # noqa: E402
 
 #: (label, prior mean, gamma, memory time constants)
@@ -69,7 +69,7 @@ def main(argv=None) -> None:
     for label, mean, gamma, memory in VARIANTS:
         t = time.perf_counter()
         burn = memory_burn_in(memory)
-        model = kr.fit_kernel_ridge(training_features(memory, u, y), z[burn:], gamma=gamma, mean=mean)
+        model = kr.fit_kernel_ridge(*ridge_training_data(memory, u, y, z), gamma=gamma, mean=mean)
         fit_s = time.perf_counter() - t
         cells = []
         for uu, yy, zz in runs.values():

@@ -172,12 +172,11 @@ def refit_ridge(model: LssNl, *samples, gamma: float = 0.1, alpha: float = 1.0,
     the controller's feedback and bias a subspace fit.
     """
     from jbc.models import kernel_ridge as kr
-    from jbc.models.lss_nl import memory_burn_in, training_features
+    from jbc.models.lss_nl import ridge_training_data
 
-    burn = memory_burn_in(model.memory_blocks)
-    w = np.concatenate([np.asarray(training_features(model.memory_blocks, jnp.asarray(u, jnp.float64),
-                                                     jnp.asarray(y, jnp.float64))) for u, y, _ in samples])
-    z = np.concatenate([np.asarray(z)[burn:] for _, _, z in samples])
+    pairs = [ridge_training_data(model.memory_blocks, jnp.asarray(u, jnp.float64), jnp.asarray(y, jnp.float64),
+                                 np.asarray(z)) for u, y, z in samples]
+    w, z = (np.concatenate([np.asarray(p[i]) for p in pairs]) for i in (0, 1))
     return model.replace(ridge=kr.fit_kernel_ridge(w, z, gamma=gamma, alpha=alpha, mean=ridge_mean))
 
 

@@ -250,6 +250,12 @@ def training_features(memory_blocks, u: jax.Array, y: jax.Array) -> jax.Array:
     return power_features(u, y, m)[burn:]
 
 
+def ridge_training_data(memory_blocks, u: jax.Array, y: jax.Array, z) -> tuple[jax.Array, jax.Array]:
+    """The ridge's features and targets along a training sequence: `training_features` and ``z`` after the
+    same burn-in (``z [T, k]``)."""
+    return training_features(memory_blocks, u, y), z[memory_burn_in(memory_blocks):]
+
+
 def memory_burn_in(memory_blocks) -> int:
     """Blocks dropped from the start of a training sequence: three of the longest time constant (0 without
     memory); the start's weight in the means is then at most ``e^-3``."""
@@ -275,8 +281,7 @@ def _fit_arrays(u, y, z, *, order, block_rows, gamma, alpha, ridge_mean="zero", 
     u_sc, y_sc = fit_standardizer(u), fit_standardizer(y)
     linear, info = n4sid(u_sc.transform(u), y_sc.transform(y), order=order, block_rows=block_rows)
     u, y, z = after((u, y, z), linear, info)  # one LAPACK call at a time (`jbc._lapack`)
-    ridge = kr.fit_kernel_ridge(training_features(memory, u, y), z[memory_burn_in(memory):], gamma=gamma,
-                                alpha=alpha, mean=ridge_mean)
+    ridge = kr.fit_kernel_ridge(*ridge_training_data(memory, u, y, z), gamma=gamma, alpha=alpha, mean=ridge_mean)
     return LssNl(linear, u_sc, y_sc, ridge, tuple(memory)), info
 
 

@@ -139,18 +139,25 @@ _RANGES = dict(t_out=(signals.CHANNELS["t_out"].low, signals.CHANNELS["t_out"].h
                p_pv_kw=(0.0, np.inf), dhw_m3_s=(0.0, np.inf), t_mains_c=(0.0, 100.0), inf_extra=(0.0, np.inf))
 
 
-def _checked_weather(weather):
+def _checked_weather(weather, resample: bool = True):
+    """``weather`` on the plant step, or (``resample=False``) only checked: how many plant steps it gives."""
     if not hasattr(weather, "resample") or not hasattr(weather, "t_out"):
         raise ValueError(f"make_drivers: weather: expected a jbc.sims.weather.Weather, got {type(weather).__name__}")
     weather.validate()
     if not (weather.step_s % PLANT_STEP_S == 0 or PLANT_STEP_S % weather.step_s == 0):
         raise ValueError(f"make_drivers: weather step {weather.step_s} s must divide or be a multiple of "
                          f"{PLANT_STEP_S:g} s")
-    w = weather.resample(PLANT_STEP_S)
-    if w.wind is None:
+    if weather.wind is None:
         raise ValueError("make_drivers: weather.wind is None; the PV cell temperature needs wind "
                          "(replace it with a constant series, e.g. dataclasses.replace(w, wind=...))")
-    return w
+    if not resample:
+        ratio = weather.step_s / PLANT_STEP_S
+        n = weather.n_steps * int(round(ratio)) if ratio >= 1 else weather.n_steps // int(round(1 / ratio))
+        if n == 0:
+            raise ValueError(f"make_drivers: weather: {weather.n_steps} samples of {weather.step_s:g} s are fewer "
+                             f"than one plant step of {PLANT_STEP_S:g} s")
+        return n
+    return weather.resample(PLANT_STEP_S)
 
 
 def make_drivers(params: PlantParams, weather) -> Drivers:
@@ -171,32 +178,57 @@ def make_drivers(params: PlantParams, weather) -> Drivers:
     if not isinstance(params, PlantParams):
         raise ValueError(f"make_drivers: params: expected a PlantParams, got {type(params).__name__}")
     params.validate()
-    w = _checked_weather(weather)
+    n_out = _checked_weather(weather, resample=False)
+    w = _checked_weather(_edge_padded(weather))
     dtype = jnp.result_type(w.ghi)
     utc = float(w.location.utc_offset_h)
     t_mid = w.times_s() - 0.5 * w.step_s
     hour, month, doy = loads.local_hours(t_mid, utc)
-    g = params.gains
     ghi = jnp.asarray(w.ghi, dtype)
-
     q_win, q_opaque = envelope.solar_gains_w(params.envelope, w)
-    people = jnp.asarray(loads.hourly(loads.PEOPLE, hour), dtype) * g.people_w
-    dim = 1.0 - g.daylit[None, :] * g.daylight_cut * (1.0 - jnp.exp(-ghi / g.daylight_ghi_w_m2))[:, None]
-    lights = jnp.asarray(loads.hourly(loads.LIGHTS, hour), dtype) * (g.lights_w_per_m2 * g.floor_area_m2) * dim
-    appliances = jnp.asarray(loads.hourly(loads.APPLIANCES, hour), dtype)
-    q_int = people + lights + g.appliance_heat * appliances
-    q_rad = g.people_radiant * people + g.lights_radiant * lights
-    dhw = jnp.asarray(loads.hourly(loads.DHW_FRACTION, hour), dtype) * params.tanks.peak_draw_m3_s
+    schedules = [jnp.asarray(loads.hourly(p, hour), dtype)
+                 for p in (loads.PEOPLE, loads.LIGHTS, loads.APPLIANCES, loads.DHW_FRACTION)]
+    q_int, q_rad, p_other_kw, dhw = _internal_gains(params.gains, params.tanks.peak_draw_m3_s, ghi, *schedules)
     inf = loads.infiltration_schedule(hour, month) / loads.INFILTRATION_WINTER - 1.0
-    return Drivers(
+    arrays = dict(
         t_out=jnp.asarray(w.t_out, dtype), rh=jnp.asarray(w.rh, dtype), ghi=ghi,
-        q_solar_w=q_win + q_opaque, q_int_w=q_int, q_int_rad_w=q_rad,
-        p_other_kw=(jnp.sum(lights, axis=1) + jnp.sum(appliances, axis=1)) * 1e-3,
+        q_solar_w=q_win + q_opaque, q_int_w=q_int, q_int_rad_w=q_rad, p_other_kw=p_other_kw,
         p_pv_kw=jnp.asarray(_pv.pv_power(params.pv, w), dtype),
         dhw_m3_s=dhw, t_mains_c=jnp.asarray(loads.mains_temperature_c(doy), dtype),
         inf_extra=jnp.asarray(inf, dtype),
-        start_s=float(w.start_s), step_s=PLANT_STEP_S, utc_offset_h=utc,
     )
+    return Drivers(**{k: v[:n_out] for k, v in arrays.items()}, start_s=float(w.start_s), step_s=PLANT_STEP_S,
+                   utc_offset_h=utc)
+
+
+def _edge_padded(weather):
+    """``weather`` with its last sample repeated up to a power-of-two length (at least 64 samples).
+
+    Every stage of `make_drivers` is one compiled program per length, about 3 s of compilation in all;
+    on these few lengths a process compiles them once for runs of any length. The padding changes none
+    of the first samples' values: the stages act sample by sample, and the resampling's end rule (the
+    last boundary's rate is the last interval's mean) is what a repeated last interval gives.
+    """
+    n = weather.n_steps
+    extra = max(64, 1 << (n - 1).bit_length()) - n
+    if extra == 0:
+        return weather
+    series = {k: jnp.concatenate([v, jnp.repeat(v[-1:], extra, axis=0)]) for k, v in weather.series().items()}
+    return dataclasses.replace(weather, **series)
+
+
+@jax.jit
+def _internal_gains(g, peak_draw_m3_s, ghi, people, lights, appliances, dhw_fraction):
+    """Heat to the zones (all, radiant), W ``[N, 8]``, other electricity, kW ``[N]``, and hot-water draws,
+    m3/s ``[N, 4]``, from the hourly schedules read at each step (one program per length: op by op these
+    compiled anew for every length)."""
+    people = people * g.people_w
+    dim = 1.0 - g.daylit[None, :] * g.daylight_cut * (1.0 - jnp.exp(-ghi / g.daylight_ghi_w_m2))[:, None]
+    lights = lights * (g.lights_w_per_m2 * g.floor_area_m2) * dim
+    q_int = people + lights + g.appliance_heat * appliances
+    q_rad = g.people_radiant * people + g.lights_radiant * lights
+    p_other_kw = (jnp.sum(lights, axis=1) + jnp.sum(appliances, axis=1)) * 1e-3
+    return q_int, q_rad, p_other_kw, dhw_fraction * peak_draw_m3_s
 
 
 def to_blocks(x, n_blocks: int):

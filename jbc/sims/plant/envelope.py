@@ -114,14 +114,20 @@ def solar_gains_w(env: EnvelopeParams, weather, *, sky=solar.Perez()) -> tuple[j
     days, _ = np.divmod(weather.times_s() - 0.5 * weather.step_s, 86400.0)
     dtype = jnp.result_type(weather.ghi)
     dni_extra = solar.extraterrestrial_normal(jnp.asarray(days, dtype))
+    return _solar_gains(env, position, weather.dni, weather.ghi, weather.dhi, dni_extra, sky)
 
+
+# One program per length: run op by op, every primitive of the vmapped plane-of-array model compiled anew
+# for each new length (2-3 s of a simulation's set-up, measured).
+@jax.jit
+def _solar_gains(env, position, dni, ghi, dhi, dni_extra, sky):
     def vertical(azimuth):
-        return solar.poa_irradiance(90.0, azimuth, position, weather.dni, weather.ghi, weather.dhi,
+        return solar.poa_irradiance(90.0, azimuth, position, dni, ghi, dhi,
                                     dni_extra=dni_extra, sky=sky, albedo=0.2).poa_global
 
     g_win = jax.vmap(vertical, out_axes=1)(env.window_azimuth_deg)  # [N, 8]
     q_win = env.shgc * env.iam * env.f_shade * env.window_area_m2[None, :] * g_win
     g_north, g_west = vertical(0.0), vertical(270.0)
-    g_faces = jnp.stack([g_north, g_west, weather.ghi], axis=-1)  # [N, 3]
+    g_faces = jnp.stack([g_north, g_west, ghi], axis=-1)  # [N, 3]
     q_opaque = g_faces @ env.opaque_aperture_m2.T
     return q_win, q_opaque

@@ -20,7 +20,9 @@ means, the other series are sampled at the block ends.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -127,10 +129,7 @@ def resample(weather: Weather, step_s: float) -> Weather:
         n = int(round(old / step_s))
         if not np.isclose(n * step_s, old):
             raise ValueError(f"resample: step_s={step_s} s must divide the current step {old} s")
-        series = {
-            k: (split_within_range(v, n, RANGES[k][1]) if k in IRRADIANCE_FIELDS else _interp_states(v, n))
-            for k, v in weather.series().items()
-        }
+        series = _finer(weather.series(), n)
         return dataclasses.replace(weather, **series, start_s=weather.start_s - old + step_s, step_s=step_s)
     n = int(round(step_s / old))
     if not np.isclose(n * old, step_s):
@@ -138,8 +137,19 @@ def resample(weather: Weather, step_s: float) -> Weather:
     t = weather.n_steps - weather.n_steps % n
     if t == 0:
         raise ValueError(f"resample: {weather.n_steps} samples are fewer than one block of {n}")
-    series = {
-        k: (v[:t].reshape(-1, n).mean(axis=1) if k in IRRADIANCE_FIELDS else v[n - 1:t:n])
-        for k, v in weather.series().items()
-    }
+    series = _coarser(weather.series(), n, t)
     return dataclasses.replace(weather, **series, start_s=weather.start_s + (n - 1) * old, step_s=step_s)
+
+
+# One program per length and factor: run op by op, a year's resampling compiled each primitive anew for
+# every new length (seconds of set-up before each simulation).
+@functools.partial(jax.jit, static_argnames="n")
+def _finer(series: dict, n: int) -> dict:
+    return {k: (split_within_range(v, n, RANGES[k][1]) if k in IRRADIANCE_FIELDS else _interp_states(v, n))
+            for k, v in series.items()}
+
+
+@functools.partial(jax.jit, static_argnames=("n", "t"))
+def _coarser(series: dict, n: int, t: int) -> dict:
+    return {k: (v[:t].reshape(-1, n).mean(axis=1) if k in IRRADIANCE_FIELDS else v[n - 1:t:n])
+            for k, v in series.items()}

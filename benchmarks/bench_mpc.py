@@ -1,7 +1,7 @@
 """One MPC solve (H = 96): jbc's SQP against CasADi + IPOPT and scipy's SLSQP, and the closed-loop step time.
 
     python benchmarks/bench_mpc.py [--model PATH] [--repeats 3] [--skip-ipopt] [--skip-slsqp] [--skip-closed-loop]
-                                   [--skip-levers] [--support-min S]
+                                   [--skip-levers] [--support-min S] [--qp-tol T]
 
 The instance: `jbc.experiments.mpc_runs.problem_after_rule_based` at
 ``"02-10"`` (synthetic Barcelona weather, seed 1; the predictor's state
@@ -51,7 +51,8 @@ rows, the first QP whose iterate is within 5 % of IPOPT's objective.
   warm-up blocks (the first 96 rule-based while the controller fills its
   past): the per-step ``solve_time_s``. With ``--support-min S`` the same
   closed loop runs again with the support guard (``MpcConfig(support_min=S)``)
-  and the two medians are compared as a ratio measured in one run.
+  and the two medians are compared as a ratio measured in one run; with ``--qp-tol T``, again with
+  Clarabel's tolerances at ``T``.
 """
 
 from __future__ import annotations
@@ -348,15 +349,22 @@ def run_slsqp(problem, maxiter=12):
 
 # ---------------------------------------------------------------------------------------------- closed loop
 
-def run_closed_loop_steps(model, weather, support_min: float = 0.0):
+def run_closed_loop_steps(model, weather, support_min: float = 0.0, qp_tol: float | None = None):
+    import dataclasses
+
     from jbc.control import run_closed_loop
     from jbc.control.mpc import MpcController
     from jbc.sims.plant import JaxPlant
     from jbc.solvers import MpcConfig
+    from jbc.solvers.sqp import SqpSettings, default_backend
     from jbc.status import Status
 
     t = time.perf_counter()
-    controller = MpcController(model, config=MpcConfig(support_min=support_min))
+    backend = default_backend()
+    if qp_tol is not None:
+        backend = dataclasses.replace(backend, tol_gap_abs=qp_tol, tol_gap_rel=qp_tol, tol_feas=qp_tol)
+    controller = MpcController(model, config=MpcConfig(support_min=support_min),
+                               settings=SqpSettings(backend=backend))
     res = run_closed_loop(controller, JaxPlant(), weather, start="02-11", n_blocks=96, warmup_blocks=192)
     wall = time.perf_counter() - t
     tr = res.trajectory
@@ -382,6 +390,8 @@ def main(argv=None):
     ap.add_argument("--skip-levers", action="store_true", help="skip the rows of the levers for the 12-QP objective")
     ap.add_argument("--support-min", type=float, default=0.0,
                     help="also time the closed loop with this support guard (MpcConfig.support_min)")
+    ap.add_argument("--qp-tol", type=float,
+                    help="also time the closed loop with Clarabel's three tolerances at this value (default 1e-8)")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
 
@@ -417,6 +427,7 @@ def main(argv=None):
         rows["scipy SLSQP, 12 iterations"] = run_slsqp(problem)
     loop = None if args.skip_closed_loop else run_closed_loop_steps(model, weather)
     guarded = run_closed_loop_steps(model, weather, args.support_min) if loop and args.support_min > 0 else None
+    loose = run_closed_loop_steps(model, weather, qp_tol=args.qp_tol) if loop and args.qp_tol else None
 
     import casadi
     import scipy
@@ -481,6 +492,10 @@ def main(argv=None):
         print(f"the same with support_min {args.support_min:g}: solve_time_s median {guarded['median']:.3f} s "
               f"({guarded['median'] / loop['median']:.2f}x unguarded), 95th percentile {guarded['p95']:.3f} s; "
               f"median SQP iterations {guarded['iterations']:.0f}; solver status {guarded['solver_status']}")
+    if loose:
+        print(f"the same with Clarabel's tolerances at {args.qp_tol:g}: solve_time_s median {loose['median']:.3f} s "
+              f"({loose['median'] / loop['median']:.2f}x), 95th percentile {loose['p95']:.3f} s; median SQP "
+              f"iterations {loose['iterations']:.0f}; solver status {loose['solver_status']}")
 
 
 if __name__ == "__main__":

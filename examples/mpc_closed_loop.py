@@ -21,8 +21,9 @@ against the plant (``mpc_predictions.png``) and the controllers compared
 
 What the numbers show. The model and the controller are `jbc identify`'s
 and `jbc mpc`'s defaults (a power model with memory, the online power
-bias). In the run quoted below (a 750-point model, a 24-block horizon, six
-hours after a day) the MPC exchanges 5.12 kW with the grid, less than RB
+bias). In the run quoted below (a 750-point model with the earlier default
+memory, two means over 4 and 96 blocks; a 24-block horizon, six hours
+after a day) the MPC exchanges 5.12 kW with the grid, less than RB
 19.5, 20 and 21 (5.74 to 7.67 kW), but only because it leaves the comfort
 band: C 0.85 K, where those three keep it (0.055 K or less). Its power
 model is close (it expected 5.67 kW of grid exchange per applied block
@@ -31,7 +32,7 @@ the zones 0.72 K warmer than they were, so plans at the band's lower edge
 leave it. The defaults of the 1-day run are no better (C 0.83 K, the same
 +0.70 K). With the paper's largest instance (4000 points) and a week of
 warm-up the same settings beat RB 19.5 over 1-14 February at 0.83x its
-grid exchange and C 0.049 K (BENCHMARKS.md, "MPC settings"):
+grid exchange and C 0.049 K (0.062 K with today's one 48-block mean) (BENCHMARKS.md, "MPC settings"):
 ``--model`` takes such a file.
 
 Which numbers the test checks. The MPC's numbers depend on the identified

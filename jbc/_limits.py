@@ -16,10 +16,12 @@ RIDGE_DATA = ("multisine", "held")
 #: The LSS-NL ridge's prior means (`jbc.models.kernel_ridge.fit_kernel_ridge`).
 RIDGE_MEANS = ("zero", "constant", "linear")
 #: The LSS-NL power model of ``jbc identify`` where a caller gives none: the ridge on held-setpoint data,
-#: around a linear prior mean, reading the zone temperatures less their means over 4 and 96 blocks.
-#: Chosen on the 1-14 February study (BENCHMARKS.md, "MPC settings"); the paper's is
+#: around a linear prior mean, reading the zone temperatures less their mean over 48 blocks (12 h).
+#: Chosen on the 1-14 February study (BENCHMARKS.md, "MPC settings": one 48-block mean gave the MPC the
+#: grid exchange of two means over 4 and 96 blocks with 16 states per block instead of 24, its step in
+#: 0.34 s against 0.46-0.52 s); the paper's is
 #: ``{"ridge_data": "multisine", "ridge_mean": "zero", "memory": ()}`` (`PAPER_POWER_MODEL`).
-POWER_MODEL = {"ridge_data": "held", "ridge_mean": "linear", "memory": (4.0, 96.0)}
+POWER_MODEL = {"ridge_data": "held", "ridge_mean": "linear", "memory": (48.0,)}
 PAPER_POWER_MODEL = {"ridge_data": "multisine", "ridge_mean": "zero", "memory": ()}
 
 

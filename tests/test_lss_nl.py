@@ -186,9 +186,9 @@ def test_cli_identify_and_evaluate(tmp_path, capsys):
     model, meta = load_lss_nl(path)
     assert meta["points"] == 750 and meta["seed"] == 5 and meta["dataset"]["points"] == 750
     # the chosen power model (jbc._limits.POWER_MODEL): held-setpoint data of the instance's size, a linear
-    # prior mean, zone-temperature means over 4 and 96 blocks (their burn-in of 288 blocks dropped)
+    # prior mean, a zone-temperature mean over 48 blocks (its burn-in of 144 blocks dropped)
     assert (meta["ridge_data"], meta["ridge_dataset"]["points"], meta["ridge_mean"]) == ("held", 750, "linear")
-    assert model.memory_blocks == (4.0, 96.0) and model.ridge.x_train.shape == (750 - 288, 36)
+    assert model.memory_blocks == (48.0,) and model.ridge.x_train.shape == (750 - 144, 28)
     capsys.readouterr()
     assert main(["evaluate", str(path), "--stop", "01-08", "--paper", "--plot", str(tmp_path / "e.png"),
                  "--quiet"]) == 0

@@ -58,11 +58,12 @@ def test_the_oracle_state_is_where_the_run_is(case):
     x1 = oracle.observe(state, t0 + CONTROL_STEP_S)
     assert float(x1.block) == 1.0
     inputs = jnp.concatenate([u, u_nc], axis=1)
+    predict = jax.jit(oracle.predict)  # one program: three blocks from each state
     # from the exact state after block 0 against the oracle's own block 0: the same drivers of block 1
-    y1, _ = oracle.predict(x1, inputs[1:3])
-    y0, _ = oracle.predict(oracle.observe(episode.state, t0), inputs[:3])
-    np.testing.assert_allclose(np.asarray(y1), np.asarray(y0[1:]), atol=0.3)
-    shifted, _ = oracle.predict(x1.replace(block=x1.block + 40), inputs[1:3])  # drivers 10 h later
+    y1, _ = predict(x1, inputs[1:4])
+    y0, _ = predict(oracle.observe(episode.state, t0), inputs[:3])
+    np.testing.assert_allclose(np.asarray(y1[:2]), np.asarray(y0[1:]), atol=0.3)
+    shifted, _ = predict(x1.replace(block=x1.block + 40), inputs[1:4])  # drivers 10 h later
     assert not np.allclose(np.asarray(shifted), np.asarray(y1), atol=1e-9)
 
 
@@ -98,11 +99,15 @@ def test_the_oracle_refuses_what_it_cannot_be(case):
         oracle_for_run(object(), w, t0, 4)
 
 
-def test_the_oracle_mpc_in_closed_loop():
-    """Four blocks of the oracle MPC: every step solved, its applied blocks' thermal power near what the plant did."""
+@pytest.mark.parametrize("curvature", [pytest.param("bfgs"), pytest.param("exact", marks=pytest.mark.slow)])
+def test_the_oracle_mpc_in_closed_loop(curvature):
+    """Four blocks of the oracle MPC: every step solved, its applied blocks' thermal power near what the plant did.
+    With the oracle's own curvature (exact: 1.5x the time, measured, for the relaxed plant's Hessians) behind
+    ``slow``; the exact curvature's SQP is tested on its own in test_sqp."""
     w = const_weather(t_out=6.0, days=3, start="2017-02-01")
     plant = JaxPlant()
-    _, ctl = oracle_controller(plant, w, start="2017-02-02", days=4 / 96, warmup_days=0, horizon=8, max_iter=4)
+    _, ctl = oracle_controller(plant, w, start="2017-02-02", days=4 / 96, warmup_days=0, horizon=8, max_iter=4,
+                               curvature=curvature)
     res = run_closed_loop(ctl, plant, w, start="2017-02-02", n_blocks=4)
     tr = res.trajectory
     assert res.n_fallback == 0 and res.n_projected == 0

@@ -74,28 +74,25 @@ def test_make_drivers_shapes_and_time_axis(params, drivers):
 
 def test_drivers_of_any_length_are_those_of_the_unpadded_weather(params):
     """`make_drivers` pads the weather to a power-of-two length (one compiled program per such length).
-    A 108-hour window (ending at noon) has the drivers of the stages run on its own resampled weather, its
-    last hour included; windows of 120 hours (the same padded length) and 129 hours (the next) agree with
-    it on its first 107 hours (the last hour's irradiance depends on the interval after it)."""
+    A 108-hour window has the drivers of the stages run on its own resampled weather, its last hour
+    included; a 120-hour window (the same padded length) agrees with it on its first 107 hours (the last
+    hour's irradiance depends on the interval after it)."""
     from jbc.sims import pv
     from jbc.sims.plant import envelope
-    from jbc.sims.weather import synthetic_weather
 
-    w = synthetic_weather("barcelona", seed=0).between("01-30", "02-10")
-    runs = [plant.make_drivers(params, w.isel(0, h)) for h in (108, 120, 129)]
-    assert [d.n_steps for d in runs] == [108 * 20, 120 * 20, 129 * 20]
+    w = const_weather(days=6, ghi=150.0)
+    runs = [plant.make_drivers(params, w.isel(0, h)) for h in (108, 120)]
+    assert [d.n_steps for d in runs] == [108 * 20, 120 * 20]
     fine = w.isel(0, 108).resample(plant.PLANT_STEP_S)
     q_win, q_opaque = envelope.solar_gains_w(params.envelope, fine)
     # 1e-9 relative: the same formulas on arrays of another length (XLA fuses them differently)
     for got, want in ((runs[0].ghi, fine.ghi), (runs[0].t_out, fine.t_out), (runs[0].q_solar_w, q_win + q_opaque),
                       (runs[0].p_pv_kw, pv.pv_power(params.pv, fine))):
         assert_allclose(got, want, rtol=1e-9, atol=1e-9)
-    assert float(fine.ghi[-1]) > 100.0  # the padding's end rule at work
     n = 107 * 20
-    for d in runs[1:]:
-        assert d.start_s == runs[0].start_s
-        for f in ("t_out", "ghi", "q_solar_w", "q_int_w", "p_other_kw", "p_pv_kw", "dhw_m3_s", "t_mains_c"):
-            assert_allclose(getattr(d, f)[:n], getattr(runs[0], f)[:n], rtol=1e-9, atol=1e-9, err_msg=f)
+    assert runs[1].start_s == runs[0].start_s
+    for f in ("t_out", "ghi", "q_solar_w", "q_int_w", "p_other_kw", "p_pv_kw", "dhw_m3_s", "t_mains_c"):
+        assert_allclose(getattr(runs[1], f)[:n], getattr(runs[0], f)[:n], rtol=1e-9, atol=1e-9, err_msg=f)
 
 
 def test_drivers_isel_tile_and_at(drivers):

@@ -478,6 +478,44 @@ def _cmd_evaluate(args) -> int:
     return 0
 
 
+def _cmd_kpis(args) -> int:
+    import collections
+
+    import h5py
+    import numpy as np
+
+    from jbc.eval.kpi import control_kpis, format_kpi_table
+    from jbc.eval.tables import with_kpi_legend
+    from jbc.signals import Trajectory
+    from jbc.status import Status
+
+    missing = [str(p) for p in args.runs if not p.is_file()]
+    if missing:
+        raise ValueError(f"RUN.h5: no such file {', '.join(missing)}")
+    first, n = int(round(args.skip_days * 96)), None if args.days is None else int(round(args.days * 96))
+    rows, extra, names = {}, {}, collections.Counter()
+    for path in args.runs:
+        traj = Trajectory.from_hdf5(path)
+        with h5py.File(path, "r") as f:
+            name = str(f["trajectory"].attrs.get("controller", path.stem))
+        need = first + (n if n is not None else 1)
+        if traj.n_steps < need:
+            raise ValueError(f"{path}: {traj.n_steps} recorded blocks ({traj.n_steps / 96:g} days), fewer than "
+                             f"--skip-days {args.skip_days:g}{'' if n is None else f' + --days {args.days:g}'} ask for")
+        traj = traj.isel(first, traj.n_steps if n is None else first + n)
+        names[name] += 1
+        name = name if names[name] == 1 else f"{name} ({path})"  # the same controller in two files
+        rows[name] = control_kpis(traj)
+        if "iterations" in traj and float(np.max(np.asarray(traj["iterations"]))) > 0:  # an optimising controller
+            status = collections.Counter(Status(int(v)).name for v in np.asarray(traj["solver_status"]))
+            extra[name] = {"median step (s)": f"{float(np.median(np.asarray(traj['solve_time_s']))):.2f}",
+                           "solver statuses": ", ".join(f"{c} {k}" for k, c in status.most_common())}
+    window = (f"{n / 96:g} days" if n is not None else "every recorded block") + \
+        (f" after the first {args.skip_days:g} recorded days" if first else "")
+    print(with_kpi_legend(format_kpi_table(rows, extra=extra, title=f"Closed-loop KPIs, {window}"), describe_sets=False))
+    return 0
+
+
 def _cmd_reproduce(args) -> int:
     from jbc.experiments.study import reproduce
 
@@ -727,6 +765,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", type=_out_file, metavar="FILE.png", help="temperature and power error distributions")
     plant_args(p)
     p.set_defaults(run=_cmd_evaluate)
+
+    p = add("kpis", help="the KPI table of closed-loop trajectory files, over all or part of their days",
+            description="Table 2's columns for trajectory files written by jbc simulate, jbc mpc or jbc "
+                        "reproduce, one row each, over every recorded block or a window of them (e.g. the first "
+                        "14 days of a 59-day run); MPC rows add their median step time and solver statuses.")
+    p.add_argument("runs", nargs="+", type=Path, metavar="RUN.h5", help="trajectory files")
+    p.add_argument("--skip-days", type=_warmup_days, default=0.0,
+                   help="recorded days to leave out first (default 0)")
+    p.add_argument("--days", type=_days, help="recorded days to score (default: the rest)")
+    p.set_defaults(run=_cmd_kpis)
 
     p = add("energyplus", help="EnergyPlus model tools", description="EnergyPlus model tools.")
     esub = p.add_subparsers(dest="energyplus_command", required=True)

@@ -61,6 +61,19 @@ def test_simulate_writes_trajectory_figure_and_table(tmp_path, capsys):
     assert tr.n_steps == 168 and str(tr.datetimes()[0]) == "2017-02-01T00:15:00"
     assert (out / "rb20.png").stat().st_size > 10_000 and (out / "kpis.md").exists()
     assert not (out / "rb20.checkpoint.h5").exists()
+    # jbc kpis: the file's KPIs over all of it (the run's own table row), or over a window of its days
+    from jbc.eval.kpi import control_kpis
+
+    assert cli.main(["kpis", str(out / "rb20.h5")]) == 0
+    row = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| RB 20")]
+    assert row and row[0] in text and "median step" not in row[0]  # no solver columns for a rule-based run
+    assert cli.main(["kpis", str(out / "rb20.h5"), "--skip-days", "1", "--days", "0.5"]) == 0
+    window = control_kpis(tr.isel(96, 144))
+    assert f"| {float(window.grid_exchange_kw):6.2f} |" in capsys.readouterr().out
+    assert cli.main(["kpis", str(out / "rb20.h5"), "--skip-days", "1", "--days", "1"]) == 2
+    assert "168 recorded blocks (1.75 days), fewer than --skip-days 1 + --days 1" in capsys.readouterr().err
+    assert cli.main(["kpis", str(out / "rb20.png")]) == 2
+    assert "not a readable HDF5 file" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("days, message", [("nan", "--days: expected a finite number of days > 0, got nan"),

@@ -39,6 +39,8 @@ KPI_COLUMN_NOTES: dict[str, str] = {
     "fallback": ("recorded blocks where the controller fell back to a safe action (its solver failed, "
                  "jbc.status.Status.FALLBACK) or raised (Status.ERROR), count"),
     "controller": "the run's controller (RB x: rule-based, zone setpoints x degC; MPC m: the MPC with model m)",
+    "median step (s)": "median wall time of the controller's step (an optimising controller's solve), s",
+    "solver statuses": "the recorded blocks' solver outcomes, count by jbc.status.Status name",
 }
 
 
@@ -121,7 +123,7 @@ def admissible_note(label: str) -> str:
 
 
 def kpi_legend(columns: Sequence[str], *, admissible: Mapping[str, AdmissibleSet | str] | AdmissibleSet | str
-               | None = None, comfort_c: tuple[float, float] | None = None) -> str:
+               | None = None, comfort_c: tuple[float, float] | None = None, describe_sets: bool = True) -> str:
     """The legend under the KPI table: every column with its unit, the comfort band, the admissible sets.
 
     Args:
@@ -130,6 +132,7 @@ def kpi_legend(columns: Sequence[str], *, admissible: Mapping[str, AdmissibleSet
         for all rows; default: `AdmissibleSet()` (the closed-loop runner's
         default: ranges and ``sp_tank_i <= sp_hp - 5``).
       comfort_c: the comfort band (degC); default `jbc.constraints.COMFORT_BAND_C`.
+      describe_sets: name the admissible sets (False where they are not known, as for trajectory files).
     """
     if comfort_c is None:
         comfort_c = COMFORT_BAND_C
@@ -143,8 +146,9 @@ def kpi_legend(columns: Sequence[str], *, admissible: Mapping[str, AdmissibleSet
         head = f"Every row ran under the admissible set \"{labels[0]}\":"
     else:
         head = "Admissible sets:"
-    footer = [f"Comfort band: [{low:g}, {high:g}] degC in every zone. Samples: 15-minute blocks.", head]
-    footer += [admissible_note(lab) for lab in labels]
+    footer = [f"Comfort band: [{low:g}, {high:g}] degC in every zone. Samples: 15-minute blocks."]
+    if describe_sets:
+        footer += [head] + [admissible_note(lab) for lab in labels]
     return format_legend(columns, notes, footer=footer)
 
 

@@ -479,40 +479,12 @@ def _cmd_evaluate(args) -> int:
 
 
 def _cmd_kpis(args) -> int:
-    import collections
-
-    import h5py
-    import numpy as np
-
-    from jbc.eval.kpi import control_kpis, format_kpi_table
-    from jbc.eval.tables import with_kpi_legend
-    from jbc.signals import Trajectory
-    from jbc.status import Status
+    from jbc.eval.kpi import kpi_table_of_files
 
     missing = [str(p) for p in args.runs if not p.is_file()]
     if missing:
         raise ValueError(f"RUN.h5: no such file {', '.join(missing)}")
-    first, n = int(round(args.skip_days * 96)), None if args.days is None else int(round(args.days * 96))
-    rows, extra, names = {}, {}, collections.Counter()
-    for path in args.runs:
-        traj = Trajectory.from_hdf5(path)
-        with h5py.File(path, "r") as f:
-            name = str(f["trajectory"].attrs.get("controller", path.stem))
-        need = first + (n if n is not None else 1)
-        if traj.n_steps < need:
-            raise ValueError(f"{path}: {traj.n_steps} recorded blocks ({traj.n_steps / 96:g} days), fewer than "
-                             f"--skip-days {args.skip_days:g}{'' if n is None else f' + --days {args.days:g}'} ask for")
-        traj = traj.isel(first, traj.n_steps if n is None else first + n)
-        names[name] += 1
-        name = name if names[name] == 1 else f"{name} ({path})"  # the same controller in two files
-        rows[name] = control_kpis(traj)
-        if "iterations" in traj and float(np.max(np.asarray(traj["iterations"]))) > 0:  # an optimising controller
-            status = collections.Counter(Status(int(v)).name for v in np.asarray(traj["solver_status"]))
-            extra[name] = {"median step (s)": f"{float(np.median(np.asarray(traj['solve_time_s']))):.2f}",
-                           "solver statuses": ", ".join(f"{c} {k}" for k, c in status.most_common())}
-    window = (f"{n / 96:g} days" if n is not None else "every recorded block") + \
-        (f" after the first {args.skip_days:g} recorded days" if first else "")
-    print(with_kpi_legend(format_kpi_table(rows, extra=extra, title=f"Closed-loop KPIs, {window}"), describe_sets=False))
+    print(kpi_table_of_files(args.runs, skip_days=args.skip_days, days=args.days))
     return 0
 
 

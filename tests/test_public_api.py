@@ -57,7 +57,8 @@ PUBLIC = {
     "jbc.eval": [
         "COMFORT_BAND_C", "ControlKPIs", "ForecastErrors", "WINDOWS", "control_kpis", "control_kpis_from_arrays",
         "evaluate_models", "forecast_errors", "forecast_windows", "format_comparison_table", "format_energy_book",
-        "format_forecast_table", "format_kpi_table", "format_monthly_summary", "format_table", "monthly_summary",
+        "format_forecast_table", "format_kpi_table", "format_monthly_summary", "format_table", "kpi_table_of_files",
+        "monthly_summary",
         "plot_closed_loop", "plot_comparison", "plot_controller_comparison", "plot_error_against_outdoor",
         "plot_error_distributions", "plot_weather", "smrae", "with_kpi_legend",
     ],

@@ -6,7 +6,8 @@ This file only re-exports (`kpi`, `forecast`, `plant_comparison`, `figures`, `ta
 from jbc.eval.figures import plot_closed_loop, plot_controller_comparison
 from jbc.eval.forecast import (WINDOWS, ForecastErrors, evaluate_models, forecast_errors, forecast_windows,
                                format_forecast_table, plot_error_distributions, smrae)
-from jbc.eval.kpi import COMFORT_BAND_C, ControlKPIs, control_kpis, control_kpis_from_arrays, format_kpi_table
+from jbc.eval.kpi import (COMFORT_BAND_C, ControlKPIs, control_kpis, control_kpis_from_arrays, format_kpi_table,
+                          kpi_table_of_files)
 from jbc.eval.plant_comparison import (format_comparison_table, format_energy_book, plot_comparison,
                                       plot_error_against_outdoor)
 from jbc.eval.tables import format_table, with_kpi_legend
@@ -28,6 +29,7 @@ __all__ = [
     "format_kpi_table",
     "format_monthly_summary",
     "format_table",
+    "kpi_table_of_files",
     "monthly_summary",
     "plot_closed_loop",
     "plot_controller_comparison",

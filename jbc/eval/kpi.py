@@ -14,6 +14,7 @@ With ``N`` samples, zone temperatures ``T_r`` (8 zones) and comfort band
 from __future__ import annotations
 
 from dataclasses import fields
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -108,3 +109,46 @@ def format_kpi_table(rows: dict[str, ControlKPIs], *, extra: dict[str, dict[str,
 def kpis_as_dict(k: ControlKPIs) -> dict[str, float]:
     """Plain floats by field name (for JSON/CSV/HDF5 attributes)."""
     return {f.name: float(np.asarray(getattr(k, f.name))) for f in fields(k)}
+
+
+def kpi_table_of_files(paths, *, skip_days: float = 0.0, days: float | None = None) -> str:
+    """The KPI table (with its legend) of closed-loop trajectory files, one row per file.
+
+    Args:
+      paths: trajectory files (``jbc simulate`` / ``jbc mpc`` / ``jbc reproduce``); each row is named by the
+        file's ``controller`` attribute (the file's name where two share it).
+      skip_days: recorded days left out first; days: recorded days scored (``None``: the rest).
+
+    A run with solver iterations (an MPC) adds its median step time and its solver statuses.
+
+    Raises:
+      ValueError: a file that is no trajectory, or one shorter than the window (both lengths named).
+    """
+    import collections
+
+    import h5py
+
+    from jbc.eval.tables import with_kpi_legend
+    from jbc.status import Status
+
+    first, n = int(round(skip_days * 96)), None if days is None else int(round(days * 96))
+    rows, extra, seen = {}, {}, collections.Counter()
+    for path in map(Path, paths):
+        traj = Trajectory.from_hdf5(path)
+        with h5py.File(path, "r") as f:
+            name = str(f["trajectory"].attrs.get("controller", path.stem))
+        if traj.n_steps < first + (n if n is not None else 1):
+            raise ValueError(f"{path}: {traj.n_steps} recorded blocks ({traj.n_steps / 96:g} days), fewer than "
+                             f"--skip-days {skip_days:g}{'' if n is None else f' + --days {days:g}'} ask for")
+        traj = traj.isel(first, traj.n_steps if n is None else first + n)
+        seen[name] += 1
+        name = name if seen[name] == 1 else f"{name} ({path})"
+        rows[name] = control_kpis(traj)
+        if "iterations" in traj and float(np.max(np.asarray(traj["iterations"]))) > 0:
+            status = collections.Counter(Status(int(v)).name for v in np.asarray(traj["solver_status"]))
+            extra[name] = {"median step (s)": f"{float(np.median(np.asarray(traj['solve_time_s']))):.2f}",
+                           "solver statuses": ", ".join(f"{c} {k}" for k, c in status.most_common())}
+    window = (f"{n / 96:g} days" if n is not None else "every recorded block") + \
+        (f" after the first {skip_days:g} recorded days" if first else "")
+    return with_kpi_legend(format_kpi_table(rows, extra=extra, title=f"Closed-loop KPIs, {window}"),
+                           describe_sets=False)

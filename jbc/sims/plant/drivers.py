@@ -206,8 +206,9 @@ def _edge_padded(weather):
 
     Every stage of `make_drivers` is one compiled program per length, about 3 s of compilation in all;
     on these few lengths a process compiles them once for runs of any length. The padding changes none
-    of the first samples' values: the stages act sample by sample, and the resampling's end rule (the
-    last boundary's rate is the last interval's mean) is what a repeated last interval gives.
+    of the returned values beyond rounding (1e-11 relative, measured): the stages act sample by sample,
+    and the resampling's end rule (the last boundary's rate is the last interval's mean) is what a
+    repeated last interval gives.
     """
     n = weather.n_steps
     extra = max(64, 1 << (n - 1).bit_length()) - n

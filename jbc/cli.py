@@ -442,15 +442,20 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _require_files(paths, metavar: str) -> None:
+    """Refuse, before any work, the ``paths`` that are no files (all named)."""
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise ValueError(f"{metavar}: no such file {', '.join(missing)}")
+
+
 def _cmd_evaluate(args) -> int:
     from jbc.eval.forecast import WINDOWS, format_forecast_table, plot_error_distributions
     from jbc.experiments import datasets
     from jbc.experiments.identification import PAPER_ENCDEC, PAPER_LSSNL, evaluate_files, model_labels
 
     # before the test set is made: a missing model file, one given twice, or one that does not load
-    missing = [str(p) for p in args.models if not p.is_file()]
-    if missing:
-        raise ValueError(f"MODEL.h5: no such file {', '.join(missing)}")
+    _require_files(args.models, "MODEL.h5")
     model_labels(args.models)
     from jbc.models.files import load_model
 
@@ -481,9 +486,7 @@ def _cmd_evaluate(args) -> int:
 def _cmd_kpis(args) -> int:
     from jbc.eval.kpi import kpi_table_of_files
 
-    missing = [str(p) for p in args.runs if not p.is_file()]
-    if missing:
-        raise ValueError(f"RUN.h5: no such file {', '.join(missing)}")
+    _require_files(args.runs, "RUN.h5")
     print(kpi_table_of_files(args.runs, skip_days=args.skip_days, days=args.days))
     return 0
 

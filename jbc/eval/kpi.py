@@ -126,20 +126,20 @@ def kpi_table_of_files(paths, *, skip_days: float = 0.0, days: float | None = No
     """
     import collections
 
-    import h5py
-
+    from jbc._hdf5 import open_checked
     from jbc.eval.tables import with_kpi_legend
     from jbc.status import Status
 
-    first, n = int(round(skip_days * 96)), None if days is None else int(round(days * 96))
     rows, extra, seen = {}, {}, collections.Counter()
     for path in map(Path, paths):
-        traj = Trajectory.from_hdf5(path)
-        with h5py.File(path, "r") as f:
+        with open_checked(path, "kpi_table_of_files") as f:
+            traj = Trajectory.from_hdf5(f, "trajectory")
             name = str(f["trajectory"].attrs.get("controller", path.stem))
+        per_day = 86400.0 / float(traj.step_s)
+        first, n = int(round(skip_days * per_day)), None if days is None else int(round(days * per_day))
         if traj.n_steps < first + (n if n is not None else 1):
-            raise ValueError(f"{path}: {traj.n_steps} recorded blocks ({traj.n_steps / 96:g} days), fewer than "
-                             f"--skip-days {skip_days:g}{'' if n is None else f' + --days {days:g}'} ask for")
+            raise ValueError(f"{path}: {traj.n_steps} recorded blocks ({traj.n_steps / per_day:g} days), fewer "
+                             f"than --skip-days {skip_days:g}{'' if n is None else f' + --days {days:g}'} ask for")
         traj = traj.isel(first, traj.n_steps if n is None else first + n)
         seen[name] += 1
         name = name if seen[name] == 1 else f"{name} ({path})"
@@ -148,7 +148,7 @@ def kpi_table_of_files(paths, *, skip_days: float = 0.0, days: float | None = No
             status = collections.Counter(Status(int(v)).name for v in np.asarray(traj["solver_status"]))
             extra[name] = {"median step (s)": f"{float(np.median(np.asarray(traj['solve_time_s']))):.2f}",
                            "solver statuses": ", ".join(f"{c} {k}" for k, c in status.most_common())}
-    window = (f"{n / 96:g} days" if n is not None else "every recorded block") + \
-        (f" after the first {skip_days:g} recorded days" if first else "")
+    window = (f"{days:g} days" if days is not None else "every recorded block") + \
+        (f" after the first {skip_days:g} recorded days" if skip_days else "")
     return with_kpi_legend(format_kpi_table(rows, extra=extra, title=f"Closed-loop KPIs, {window}"),
                            describe_sets=False)

@@ -139,8 +139,8 @@ _RANGES = dict(t_out=(signals.CHANNELS["t_out"].low, signals.CHANNELS["t_out"].h
                p_pv_kw=(0.0, np.inf), dhw_m3_s=(0.0, np.inf), t_mains_c=(0.0, 100.0), inf_extra=(0.0, np.inf))
 
 
-def _checked_weather(weather, resample: bool = True):
-    """``weather`` on the plant step, or (``resample=False``) only checked: how many plant steps it gives."""
+def _checked_weather(weather) -> int:
+    """Check ``weather`` for `make_drivers`; how many plant steps it gives."""
     if not hasattr(weather, "resample") or not hasattr(weather, "t_out"):
         raise ValueError(f"make_drivers: weather: expected a jbc.sims.weather.Weather, got {type(weather).__name__}")
     weather.validate()
@@ -150,14 +150,12 @@ def _checked_weather(weather, resample: bool = True):
     if weather.wind is None:
         raise ValueError("make_drivers: weather.wind is None; the PV cell temperature needs wind "
                          "(replace it with a constant series, e.g. dataclasses.replace(w, wind=...))")
-    if not resample:
-        ratio = weather.step_s / PLANT_STEP_S
-        n = weather.n_steps * int(round(ratio)) if ratio >= 1 else weather.n_steps // int(round(1 / ratio))
-        if n == 0:
-            raise ValueError(f"make_drivers: weather: {weather.n_steps} samples of {weather.step_s:g} s are fewer "
-                             f"than one plant step of {PLANT_STEP_S:g} s")
-        return n
-    return weather.resample(PLANT_STEP_S)
+    ratio = weather.step_s / PLANT_STEP_S
+    n = weather.n_steps * int(round(ratio)) if ratio >= 1 else weather.n_steps // int(round(1 / ratio))
+    if n == 0:
+        raise ValueError(f"make_drivers: weather: {weather.n_steps} samples of {weather.step_s:g} s are fewer "
+                         f"than one plant step of {PLANT_STEP_S:g} s")
+    return n
 
 
 def make_drivers(params: PlantParams, weather) -> Drivers:
@@ -178,8 +176,8 @@ def make_drivers(params: PlantParams, weather) -> Drivers:
     if not isinstance(params, PlantParams):
         raise ValueError(f"make_drivers: params: expected a PlantParams, got {type(params).__name__}")
     params.validate()
-    n_out = _checked_weather(weather, resample=False)
-    w = _checked_weather(_edge_padded(weather))
+    n_out = _checked_weather(weather)
+    w = _edge_padded(weather).resample(PLANT_STEP_S)
     dtype = jnp.result_type(w.ghi)
     utc = float(w.location.utc_offset_h)
     t_mid = w.times_s() - 0.5 * w.step_s

@@ -15,6 +15,7 @@ from sklearn.preprocessing import StandardScaler
 from jbc.models.kernel_ridge import (
     KernelRidge,
     fit_kernel_ridge,
+    kernel_matvec,
     predict,
     predict_grad,
     rbf_kernel,
@@ -155,6 +156,50 @@ def test_one_dimensional_targets_and_no_standardize(data):
 
 
 # --- gradients ------------------------------------------------------------------------
+
+def test_kernel_matvec_derivatives_are_those_of_its_formula():
+    """`kernel_matvec`'s own JVP against autodiff of ``rbf_kernel(a, b, gamma) @ c``: forward and reverse in
+    every argument, and second order in the query points (the exact curvature's). Same maths, other
+    summation order: agreement to ~1e-15, checked at RTOL_GRAD."""
+    rng = np.random.default_rng(3)
+    a, b, c = (jnp.asarray(rng.normal(size=shape)) for shape in ((5, 4), (30, 4), (30, 2)))
+    gamma = jnp.asarray(0.3)
+
+    def plain(a, b, c, gamma):
+        return rbf_kernel(a, b, gamma) @ c
+
+    args = (a, b, c, gamma)
+    assert_allclose(kernel_matvec(*args), plain(*args), rtol=1e-14)
+    for transform in (jax.jacfwd, jax.jacrev):
+        ours = jax.jit(transform(kernel_matvec, argnums=(0, 1, 2, 3)))(*args)
+        ref = jax.jit(transform(plain, argnums=(0, 1, 2, 3)))(*args)
+        for name, got, want in zip("a b c gamma".split(), ours, ref, strict=True):
+            assert_allclose(got, want, rtol=RTOL_GRAD, atol=RTOL_GRAD * float(jnp.max(jnp.abs(want))),
+                            err_msg=f"{transform.__name__} in {name}")
+    hess = jax.jit(jax.hessian(lambda a: jnp.sum(kernel_matvec(a, b, c, gamma) ** 2)))(a)
+    hess_ref = jax.jit(jax.hessian(lambda a: jnp.sum(plain(a, b, c, gamma) ** 2)))(a)
+    assert_allclose(hess, hess_ref, rtol=RTOL_GRAD, atol=RTOL_GRAD * float(jnp.max(jnp.abs(hess_ref))))
+
+
+def test_predict_is_differentiable_in_the_model(data):
+    """Gradients in the fitted ridge's arrays (fine-tuning a model for control) against central differences."""
+    x, y, xq = data
+    model = fit_kernel_ridge(x[:60], y[:60, :1])
+    points = jnp.asarray(xq[:4])
+
+    def loss(m):
+        return jnp.sum(predict(m, points) ** 2)
+
+    grads = jax.jit(jax.grad(loss))(model)
+    rng = np.random.default_rng(4)
+    for field in ("dual_coef", "x_train", "gamma"):
+        value = getattr(model, field)
+        direction = jnp.asarray(rng.normal(size=np.shape(value)))
+        h = 1e-6 * max(1.0, float(jnp.max(jnp.abs(value))))
+        up, down = (loss(model.replace(**{field: value + sign * h * direction})) for sign in (1.0, -1.0))
+        fd = (up - down) / (2 * h)
+        # central differences of a smooth function at h ~ 1e-6: truncation ~h^2, rounding ~eps / h ~ 1e-10
+        assert_allclose(jnp.sum(getattr(grads, field) * direction), fd, rtol=1e-6, err_msg=field)
 
 def test_predict_grad_matches_autodiff(data):
     x, y, xq = data

@@ -36,6 +36,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 from jax.scipy.linalg import cho_factor, cho_solve
 
 from jbc._limits import RIDGE_MEANS as MEANS
@@ -43,7 +44,8 @@ from jbc._validation import check_array, check_range, is_concrete
 from jbc.models.scaling import Standardizer, fit_standardizer, identity_standardizer
 from jbc.pytree import Struct
 
-__all__ = ["MEANS", "KernelRidge", "fit_kernel_ridge", "predict", "predict_grad", "rbf_kernel", "support"]
+__all__ = ["MEANS", "KernelRidge", "density", "fit_kernel_ridge", "kernel_matvec", "predict", "predict_grad",
+           "rbf_kernel", "support"]
 
 _HIGHEST = jax.lax.Precision.HIGHEST  # no TF32/bf16 passes in the distance products
 
@@ -141,6 +143,44 @@ def rbf_kernel(a: jax.Array, b: jax.Array, gamma) -> jax.Array:
     """
     a, b = jnp.asarray(a), jnp.asarray(b)
     return jnp.exp(-gamma * _sq_distances(a, b))
+
+
+@jax.custom_jvp
+def kernel_matvec(a: jax.Array, b: jax.Array, c: jax.Array, gamma) -> jax.Array:
+    """``rbf_kernel(a, b, gamma) @ c`` ``[Na, k]`` for ``c [Nb, k]``, with a JVP that forms no ``[Na, Nb, d]`` tangent.
+
+    The values are `rbf_kernel`'s. Its derivative in the query points ``a`` is
+    ``-2 gamma sum_j c_j K_ij (a_i - b_j)``, one ``[Na, k, d]`` array computed once from the
+    primal values, so a Jacobian in ``a`` (``jax.jacfwd`` over ``d`` tangents, as the SQP's
+    linearisation takes per block) costs one contraction per tangent instead of a pass over all
+    ``Nb`` training points. The tangents of ``b``, ``c`` and ``gamma`` (fine-tuning the ridge) are
+    exact too; those that are symbolically zero cost nothing. Higher derivatives differentiate
+    the rule itself.
+    """
+    return jnp.matmul(rbf_kernel(a, b, gamma), c, precision=_HIGHEST)
+
+
+def _kernel_matvec_jvp(primals, tangents):
+    a, b, c, gamma = primals
+    da, db, dc, dgamma = tangents
+    d2 = _sq_distances(a, b)
+    K = jnp.exp(-gamma * d2)  # [Na, Nb]
+    out = jnp.matmul(K, c, precision=_HIGHEST)
+    dout = jnp.zeros_like(out)
+    if not isinstance(da, SymbolicZero):  # sum_j c_jk K_ij (a_i - b_j), by the expansion (features standardised)
+        g = out[:, :, None] * a[:, None, :] - jnp.einsum("mn,nk,nd->mkd", K, c, b, precision=_HIGHEST)
+        dout = dout - 2.0 * gamma * jnp.einsum("mkd,md->mk", g, da, precision=_HIGHEST)
+    if not isinstance(db, SymbolicZero):  # d d2_ij = -2 (a_i - b_j) . db_j
+        e = jnp.matmul(a, db.T, precision=_HIGHEST) - jnp.sum(b * db, axis=-1)[None, :]
+        dout = dout + 2.0 * gamma * jnp.matmul(K * e, c, precision=_HIGHEST)
+    if not isinstance(dc, SymbolicZero):
+        dout = dout + jnp.matmul(K, dc, precision=_HIGHEST)
+    if not isinstance(dgamma, SymbolicZero):
+        dout = dout - dgamma * jnp.matmul(K * d2, c, precision=_HIGHEST)
+    return out, dout
+
+
+kernel_matvec.defjvp(_kernel_matvec_jvp, symbolic_zeros=True)
 
 
 def _as_float64(name: str, v) -> jax.Array:
@@ -261,8 +301,7 @@ def predict(model: KernelRidge, x: jax.Array) -> jax.Array:
     x = _check_query(model, x)
     lead = x.shape[:-1]
     x_s = model.x_scaler.transform(x.reshape(-1, model.n_features))
-    K = rbf_kernel(x_s, model.x_train, model.gamma)  # [M, N]
-    z = jnp.matmul(K, model.dual_coef, precision=_HIGHEST) + model.offset + _linear(model, x_s)
+    z = kernel_matvec(x_s, model.x_train, model.dual_coef, model.gamma) + model.offset + _linear(model, x_s)
     return z.reshape(*lead, model.n_targets)
 
 
@@ -285,7 +324,12 @@ def support(model: KernelRidge, x: jax.Array) -> jax.Array:
     x = _check_query(model, x)
     lead = x.shape[:-1]
     x_s = model.x_scaler.transform(x.reshape(-1, model.n_features))
-    return jnp.sum(rbf_kernel(x_s, model.x_train, model.gamma), axis=-1).reshape(lead)
+    return density(x_s, model.x_train, model.gamma).reshape(lead)
+
+
+def density(x_s: jax.Array, x_train: jax.Array, gamma) -> jax.Array:
+    """``sum_i exp(-gamma ||x_s - x_i||^2)`` ``[M]`` of standardised points ``x_s [M, d]`` (`kernel_matvec`'s JVP)."""
+    return kernel_matvec(x_s, x_train, jnp.ones((x_train.shape[0], 1), x_s.dtype), gamma)[:, 0]
 
 
 def predict_grad(model: KernelRidge, x: jax.Array) -> jax.Array:

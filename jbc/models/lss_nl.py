@@ -198,7 +198,7 @@ class LssNl(Struct):
         if not self.n_memory:
             return kr.support(r, w)
         w_s = (w - r.x_scaler.mean[:n]) / r.x_scaler.scale[:n]
-        return jnp.sum(kr.rbf_kernel(w_s.reshape(-1, n), r.x_train[:, :n], r.gamma), axis=-1).reshape(w.shape[:-1])
+        return kr.density(w_s.reshape(-1, n), r.x_train[:, :n], r.gamma).reshape(w.shape[:-1])
 
 
 def check_memory(name: str, memory_blocks) -> tuple[float, ...]:

@@ -50,9 +50,10 @@ PUBLIC = {
         "problem_after_rule_based", "reproduce", "ridge_training_set", "run_controllers", "save_dataset", "score_runs", "test_set", "train_enc_dec_files",
     ],
     "jbc.solvers": [
-        "BandedLayout", "ClarabelBackend", "Cone", "JaxoptBackend", "Linearization", "MpcConfig", "MpcEvaluation",
-        "MpcProblem", "QP", "QPBackend", "QPSolution", "Rollout", "SqpSettings", "SqpSolution", "chain",
-        "default_backend", "default_controls", "evaluate", "horizon_jacobian", "linearize", "rollout", "solve",
+        "BandedLayout", "ClarabelBackend", "Cone", "IpmSettings", "JaxoptBackend", "Linearization", "MpcConfig",
+        "MpcEvaluation", "MpcProblem", "OcpQP", "OcpSolution", "QP", "QPBackend", "QPSolution", "RiccatiBackend",
+        "Rollout", "SqpSettings", "SqpSolution", "StageStructure", "chain", "default_backend", "default_controls",
+        "evaluate", "horizon_jacobian", "linearize", "rollout", "solve", "solve_ocp_qp",
     ],
     "jbc.eval": [
         "COMFORT_BAND_C", "ControlKPIs", "ForecastErrors", "WINDOWS", "control_kpis", "control_kpis_from_arrays",

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from jbc.constraints import HP_INDEX, LOWER, TANK_INDICES, UPPER
-from jbc.solvers.qp import QP, Cone
+from jbc.solvers.qp import QP, Cone, StageStructure
 
 __all__ = ["BandedLayout", "state_scale"]
 
@@ -60,7 +60,22 @@ class BandedLayout:
         self.rows, r = row_groups(sizes)
         self.n_rows = r
         self.cones = (Cone("zero", sizes["dyn"]), Cone("nonneg", r - sizes["dyn"]))
+        self.stages = self._stage_structure(sizes)
         self._build_pattern()
+
+    def _stage_structure(self, sizes: dict) -> StageStructure:
+        """The stages (`StageStructure`): each block's ``w_k = (u_k, t_k, s_k, σ_k)`` and ``x_{k+1}``; every
+        inequality group is stage-major, so row ``i`` of a group of ``g`` rows per stage is in stage ``i // g``."""
+        H = self.H
+        stage, local, offset = [], [], 0
+        for name in ("epi", "comf", "supp", "snn", "tank", "box"):
+            g = sizes[name] // H
+            if g:
+                i = np.arange(sizes[name])
+                stage.append(i // g)
+                local.append(offset + i % g)
+                offset += g
+        return StageStructure(H, self.n, self.block - self.n, offset, np.concatenate(stage), np.concatenate(local))
 
     # --- pattern -----------------------------------------------------------------------------------
     def _row(self, name: str, shape) -> np.ndarray:
@@ -156,7 +171,7 @@ class BandedLayout:
         v_bar[self.iu] = u_bar
         v_bar[self.ixn[:-1]] = x_bar[1:]
         P, q = objective(self, curvature, rho, rho_r, v_bar)
-        return QP(P, q, A, np.concatenate(b), self.cones)
+        return QP(P, q, A, np.concatenate(b), self.cones, self.stages)
 
     def controls(self, x: np.ndarray) -> np.ndarray:
         """The controls ``[H, 9]`` of a QP solution vector."""

@@ -22,7 +22,7 @@ import scipy.sparse as sp
 
 from jbc.status import Status
 
-__all__ = ["CONE_KINDS", "Cone", "QP", "QPBackend", "QPSolution"]
+__all__ = ["CONE_KINDS", "Cone", "QP", "QPBackend", "QPSolution", "StageStructure"]
 
 #: the cone kinds a `Cone` may name: ``"zero"`` (rows ``A x = b``), ``"nonneg"`` (rows ``A x <= b``)
 CONE_KINDS = ("zero", "nonneg")
@@ -67,6 +67,35 @@ def _check_csc(name: str, M) -> None:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
+class StageStructure:
+    """How a QP's variables and rows fall into the stages of an optimal-control problem (`jbc.solvers.ocp_qp`).
+
+    Variables: ``H`` consecutive blocks of ``m + n``, block ``k`` holding the stage variables ``w_k [m]``
+    and then the next state ``x_{k+1} [n]`` (the initial state is data). Rows: first the ``H n``
+    dynamics rows ``x_{k+1} - A_k x_k - B_k w_k = b_k`` of stage ``k`` at rows ``k n .. (k + 1) n``
+    (``"zero"`` cone), then the ``H p`` inequality rows, row ``i`` of them in stage ``row_stage[i]`` at
+    position ``row_local[i]`` of its ``p`` (``"nonneg"`` cone). Built once per layout
+    (`jbc.solvers.banded_qp.BandedLayout`); a backend that exploits the stages reads it from `QP.stages`.
+    """
+
+    H: int
+    n: int
+    m: int
+    p: int
+    row_stage: np.ndarray
+    row_local: np.ndarray
+
+    def __post_init__(self):
+        rows = self.H * self.p
+        for name in ("row_stage", "row_local"):
+            v = np.asarray(getattr(self, name))
+            if v.shape != (rows,) or v.dtype.kind not in "iu":
+                raise ValueError(f"StageStructure.{name}: expected {rows} ints (H p), got {v.dtype} {list(v.shape)}")
+        if len(set(zip(self.row_stage.tolist(), self.row_local.tolist()))) != rows:
+            raise ValueError("StageStructure: expected each (row_stage, row_local) pair once")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
 class QP:
     """``minimize 0.5 x'Px + q'x`` s.t. the rows of ``A x + s = b`` in ``cones`` (float64, host-side).
 
@@ -76,6 +105,7 @@ class QP:
         A: ``[m, n]`` scipy CSC.
         b: ``[m]``, finite.
         cones: the row blocks in order; their ``dim`` sum to ``m``.
+        stages: where the QP is an optimal-control problem, its `StageStructure` (``None``: not known).
 
     Explicit zeros in ``P`` and ``A`` are kept: they belong to the sparsity
     pattern (`pattern_key`), so a problem whose values change keeps its
@@ -87,6 +117,7 @@ class QP:
     A: sp.csc_array | sp.csc_matrix
     b: np.ndarray
     cones: tuple[Cone, ...]
+    stages: StageStructure | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "q", _vector("q", self.q))
@@ -136,6 +167,14 @@ class QP:
         total = sum(c.dim for c in self.cones)
         if total != m:
             raise ValueError(f"QP.cones: expected dims summing to m = {m} (rows of A), got {total}")
+        st = self.stages
+        if st is not None:
+            if not isinstance(st, StageStructure):
+                raise ValueError(f"QP.stages: expected a StageStructure or None, got {type(st).__name__}")
+            cones = (Cone("zero", st.H * st.n), Cone("nonneg", st.H * st.p))
+            if n != st.H * (st.m + st.n) or self.cones != cones:
+                raise ValueError(f"QP.stages: {st.H} stages of {st.m} + {st.n} variables and {st.n} + {st.p} rows "
+                                 f"need n = {st.H * (st.m + st.n)} and cones {cones}, got n = {n}, {self.cones}")
 
     def objective(self, x) -> float:
         """``0.5 x'Px + q'x`` at ``x [n]`` (``P`` holds the upper triangle)."""

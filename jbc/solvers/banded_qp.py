@@ -21,6 +21,7 @@ each iteration only fills values.
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
@@ -253,9 +254,10 @@ def state_scale(lin) -> np.ndarray:
     index) keeps scale 1: floored, its scaled values (``x / D``) would be so large that the QP's
     tolerances let its rows drift.
     """
-    d = np.max(np.abs(np.asarray(lin.fu)), axis=(0, 2))
-    top = float(np.max(d)) if d.size else 1.0
-    return np.where(d > 0, np.maximum(d, 1e-9 * top), 1.0)
+    xp = np if isinstance(lin.fu, np.ndarray) else jnp  # NumPy in, NumPy out; traceable for the jitted SQP
+    d = xp.max(xp.abs(lin.fu), axis=(0, 2))
+    top = xp.max(d) if d.size else 1.0
+    return xp.where(d > 0, xp.maximum(d, 1e-9 * top), 1.0)
 
 
 def _scaled(lin, x_bar, curvature, scale):

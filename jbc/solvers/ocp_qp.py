@@ -42,7 +42,7 @@ from jbc.status import Status
 
 __all__ = ["IpmSettings", "OcpQP", "OcpSolution", "solve_ocp_qp"]
 
-_REG = 10.0  # the Riccati factor's regularisation, in eps of the dtype times the largest pivot
+_REG = 10.0  # the Riccati factor's regularisation, in eps of the dtype times the data's largest pivot
 _DIVERGED = 1e6  # the duals' size past which a Farkas certificate is tested
 _FLOOR = 1000.0  # each tolerance's floor, in eps of the dtype (float32: 1.2e-4)
 
@@ -213,20 +213,25 @@ def _factor(qp: OcpQP, sigma) -> _Factor:
     St = qp.S + jnp.einsum("kpi,kp,kpj->kij", qp.D, sigma, qp.C)
     Rt = qp.R + jnp.einsum("kpi,kp,kpj->kij", qp.D, sigma, qp.D)
 
+    eps = jnp.finfo(qp.R.dtype).eps
+    # a static regularisation at the dtype's precision, on the data's scale (not the barrier's, which
+    # grows without bound near the solution), keeps the factor definite in float32
+    delta = _REG * eps * (1.0 + jnp.max(jnp.abs(jnp.diagonal(qp.R, axis1=-2, axis2=-1)), axis=-1))  # [H]
+
     def back(P, stage):
-        Q, S, R, A, B = stage
+        Q, S, R, A, B, dk = stage
         PA, PB = P @ A, P @ B
         Re = R + B.T @ PB
         Se = S + B.T @ PA
         Qe = Q + A.T @ PA
-        # a static regularisation at the dtype's precision keeps the factor finite as sigma spreads
-        Re = 0.5 * (Re + Re.T) + _REG * jnp.finfo(Re.dtype).eps * jnp.max(jnp.abs(jnp.diag(Re))) * jnp.eye(Re.shape[0], dtype=Re.dtype)
+        Re = 0.5 * (Re + Re.T) + dk * jnp.eye(Re.shape[0], dtype=Re.dtype)
         L = cho_factor(Re, lower=True)[0]
         K = -cho_solve((L, True), Se)
         Pk = Qe + Se.T @ K
         return 0.5 * (Pk + Pk.T), (L, K, P, Se)
 
-    P0, (L, K, P, Se) = jax.lax.scan(back, 0.5 * (qp.QH + qp.QH.T), (Qt, St, Rt, qp.A, qp.B), reverse=True)
+    P0, (L, K, P, Se) = jax.lax.scan(back, 0.5 * (qp.QH + qp.QH.T), (Qt, St, Rt, qp.A, qp.B, delta),
+                                     reverse=True)
     # P[k] above is the cost-to-go of x_{k+1}: shift so that P[k] is that of x_k
     return _Factor(L, K, jnp.concatenate([P0[None], P]), Se)
 

@@ -239,30 +239,42 @@ def _curvature(problem, x, u_c, w_f, w_y, w_z, w_r):
 
 def _lagrangian_gradients(lin, w_f, w_y, w_z, w_r):
     """Per-block gradients ``[H, n + 9]`` in ``(x_k, u_k)`` of ``w_f . f + w_y . y + w_z . z + w_r . r``,
-    from the Jacobians."""
-    gx = (np.einsum("ki,kij->kj", w_f, lin.fx) + np.einsum("ki,kij->kj", w_y, lin.yx)
-          + np.einsum("ki,kij->kj", w_z, lin.zx) + np.einsum("ki,kij->kj", w_r, lin.rx))
-    gu = (np.einsum("ki,kij->kj", w_f, lin.fu) + np.einsum("ki,kij->kj", w_y, lin.yu)
-          + np.einsum("ki,kij->kj", w_z, lin.zu) + np.einsum("ki,kij->kj", w_r, lin.ru))
-    return np.concatenate([gx, gu], axis=-1)
+    from the Jacobians (NumPy in, NumPy out; traceable, for the jitted SQP)."""
+    xp = np if isinstance(lin.fx, np.ndarray) else jnp
+    gx = (xp.einsum("ki,kij->kj", w_f, lin.fx) + xp.einsum("ki,kij->kj", w_y, lin.yx)
+          + xp.einsum("ki,kij->kj", w_z, lin.zx) + xp.einsum("ki,kij->kj", w_r, lin.rx))
+    gu = (xp.einsum("ki,kij->kj", w_f, lin.fu) + xp.einsum("ki,kij->kj", w_y, lin.yu)
+          + xp.einsum("ki,kij->kj", w_z, lin.zu) + xp.einsum("ki,kij->kj", w_r, lin.ru))
+    return xp.concatenate([gx, gu], axis=-1)
 
 
 def _bfgs_update(B, s, y):
     """Damped (Powell) BFGS per block: ``B [H, m, m]`` for steps ``s [H, m]`` and gradient changes ``y [H, m]``.
 
-    Blocks with a negligible step keep their matrix.
+    Blocks with a negligible step keep their matrix. NumPy in, NumPy out; traceable (the jitted SQP).
     """
-    Bs = np.einsum("kij,kj->ki", B, s)
-    sBs = np.sum(s * Bs, axis=-1)
-    sy = np.sum(s * y, axis=-1)
+    xp = np if isinstance(B, np.ndarray) else jnp
+    Bs = xp.einsum("kij,kj->ki", B, s)
+    sBs = xp.sum(s * Bs, axis=-1)
+    sy = xp.sum(s * y, axis=-1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        theta = np.where(sy >= 0.2 * sBs, 1.0, 0.8 * sBs / (sBs - sy))
+        damped = sy >= 0.2 * sBs
+        theta = xp.where(damped, 1.0, 0.8 * sBs / xp.where(damped, 1.0, sBs - sy))
         r = theta[:, None] * y + (1.0 - theta[:, None]) * Bs
-        sr = np.sum(s * r, axis=-1)
-        ok = (sBs > 1e-12 * np.maximum(1.0, np.max(sBs))) & (sr > 0)
-        upd = (np.einsum("ki,kj->kij", r, r) / np.where(ok, sr, 1.0)[:, None, None]
-               - np.einsum("ki,kj->kij", Bs, Bs) / np.where(ok, sBs, 1.0)[:, None, None])
-    return B + np.where(ok[:, None, None], upd, 0.0)
+        sr = xp.sum(s * r, axis=-1)
+        ok = (sBs > 1e-12 * xp.maximum(1.0, xp.max(sBs))) & (sr > 0)
+        upd = (xp.einsum("ki,kj->kij", r, r) / xp.where(ok, sr, 1.0)[:, None, None]
+               - xp.einsum("ki,kj->kij", Bs, Bs) / xp.where(ok, sBs, 1.0)[:, None, None])
+    return B + xp.where(ok[:, None, None], upd, 0.0)
+
+
+def next_radius(radius, ratio, step, settings: SqpSettings):
+    """The trust radius after a step of max-norm ``step`` whose actual over predicted reduction is ``ratio``:
+    halved below ``max(step, radius_min)`` under 0.25, doubled (up to ``radius_max``) over 0.75 when the step
+    reached the radius. Traceable (the jitted SQP's, `jbc.solvers.sqp_jit`) and plain floats alike."""
+    shrunk = 0.5 * jnp.minimum(radius, jnp.maximum(step, settings.radius_min))
+    grown = jnp.minimum(2.0 * radius, settings.radius_max)
+    return jnp.where(ratio < 0.25, shrunk, jnp.where((ratio > 0.75) & (step >= 0.99 * radius), grown, radius))
 
 
 @functools.lru_cache(maxsize=16)
@@ -385,10 +397,7 @@ def solve(problem: MpcProblem, u0=None, *, settings: SqpSettings = SqpSettings()
         else:
             form.reject(sol.z, u)
         merits.append(merit)
-        if ratio < 0.25:
-            radius = 0.5 * min(radius, max(step, settings.radius_min))
-        elif ratio > 0.75 and step >= 0.99 * radius:
-            radius = min(2.0 * radius, settings.radius_max)
+        radius = float(next_radius(radius, ratio, step, settings))
         if radius < settings.radius_min:
             status = Status.OK
             message = f"converged: trust radius {radius:.3g} K below radius_min after {iterations} QPs"

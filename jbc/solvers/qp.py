@@ -89,6 +89,7 @@ class StageStructure:
         rows = self.H * self.p
         for name in ("row_stage", "row_local"):
             v = np.asarray(getattr(self, name))
+            object.__setattr__(self, name, v)
             if v.shape != (rows,) or v.dtype.kind not in "iu":
                 raise ValueError(f"StageStructure.{name}: expected {rows} ints (H p), got {v.dtype} {list(v.shape)}")
         if len(set(zip(self.row_stage.tolist(), self.row_local.tolist()))) != rows:

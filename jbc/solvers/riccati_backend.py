@@ -114,7 +114,7 @@ def _maps(st: StageStructure, P_pattern, A_pattern) -> _Maps:
 
 
 class _Key:
-    """A hashable handle on a `StageStructure` (by identity of its arrays' values)."""
+    """A hashable handle on a `StageStructure`: its sizes and row maps."""
 
     def __init__(self, st: StageStructure):
         self.st = st
@@ -128,6 +128,7 @@ class _Key:
 
 
 def _maps_of(qp: QP) -> _Maps:
+    """`_maps` of ``qp``'s pattern, cached (the SQP's QPs of one step share theirs)."""
     key = _Key(qp.stages)
     idx = lambda a: np.asarray(a, np.int64).tobytes()  # noqa: E731
     return _maps_cached(key, (idx(qp.P.indptr), idx(qp.P.indices)), (idx(qp.A.indptr), idx(qp.A.indices)))
@@ -136,7 +137,6 @@ def _maps_of(qp: QP) -> _Maps:
 @functools.lru_cache(maxsize=8)
 def _maps_cached(key: _Key, P_pattern, A_pattern) -> _Maps:
     return _maps(key.st, P_pattern, A_pattern)
-
 
 
 def to_ocp(qp: QP) -> OcpQP:

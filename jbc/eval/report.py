@@ -30,7 +30,7 @@ KNOWN_REASONS = {
                     "(issue 24 note, item 5)",
     "mpc_vs_rb": "a learned model that underestimates the heat pump's power where the MPC operates makes plans "
                  "that are not the cheap ones they look (BENCHMARKS.md, \"MPC settings\": the lever study)",
-    "short_loops": "the quick profile's closed loops are two days after a one-day warm-up: KPIs of so short a "
+    "short_loops": "The quick profile's closed loops are two days after a one-day warm-up: KPIs of so short a "
                    "run move with the weather of those days",
 }
 
@@ -224,8 +224,9 @@ def comparisons(rows: Mapping[str, Mapping], errors: Mapping[str, Mapping] | Non
     A reason comes from the runs' own diagnostics where they measured one (a model's bias in the
     loop), else from `KNOWN_REASONS`.
     """
-    def reason(*texts: str) -> str:
-        return ". ".join(t for t in texts if t)
+    def reason(*texts: str) -> str:  # sentences: each after the first starts with a capital
+        kept = [t for t in texts if t]
+        return ". ".join(kept[:1] + [t[0].upper() + t[1:] for t in kept[1:]])
 
     def p(n):
         return rows[n]["kpis"]["grid_exchange_kw"]

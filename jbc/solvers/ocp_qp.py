@@ -18,8 +18,9 @@ whole KKT system. Both Newton systems of an iteration share one factorisation.
 
 Pure JAX: `solve_ocp_qp` is jittable, vmappable over stacked problems (a leading axis on
 every field of `OcpQP`), and runs in float32 as well as float64 (the tolerances are floored
-at ``1000 eps`` of the problem's dtype, 1.2e-4 in float32). Duals follow Clarabel's convention (`jbc.solvers.qp`):
-the Lagrangian is ``f + nu_k' (x_{k+1} - A_k x_k - B_k w_k - b_k) + lam_k' (C_k x_k + D_k w_k - d_k)``.
+at ``1000 eps`` of the problem's dtype, 1.2e-4 in float32). Duals follow Clarabel's convention
+(`jbc.solvers.qp`): the Lagrangian is
+``f + nu_k' (x_{k+1} - A_k x_k - B_k w_k - b_k) + lam_k' (C_k x_k + D_k w_k - d_k)``.
 
 Statuses (`jbc.status.Status` codes, int32): ``OK`` when the relative primal and dual
 residuals are below ``tol_feas`` and the duality gap below ``tol_gap_abs + tol_gap_rel |f|``;

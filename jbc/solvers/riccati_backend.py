@@ -38,7 +38,7 @@ class _Maps:
 
 
 def _variables(st: StageStructure, cols: np.ndarray):
-    """``(stage, is_state, local)`` of QP variables: ``w_k`` of stage ``k``, or ``x_{k+1}`` (the state of stage k + 1)."""
+    """``(stage, is_state, local)`` of QP variables: ``w_k`` of stage ``k``, or ``x_{k+1}`` (a state of stage k + 1)."""
     block, within = np.divmod(cols, st.m + st.n)
     state = within >= st.m
     return np.where(state, block + 1, block), state, np.where(state, within - st.m, within)

@@ -380,6 +380,20 @@ def run_closed_loop_steps(model, weather, support_min: float = 0.0, qp_tol: floa
 
 # ---------------------------------------------------------------------------------------------- main
 
+def bench_model(path: str | None):
+    """``(model, description)``: the LSS-NL file at ``path``, else one identified reproducibly
+    (`lssnl_training_set(4000, 1)`, `fit_lss_nl`); the MPC benchmarks' ``--model``."""
+    if path:
+        from jbc.models import load_lss_nl
+
+        return load_lss_nl(path)[0], path
+    from jbc.experiments.datasets import lssnl_training_set
+    from jbc.models import fit_lss_nl
+
+    traj, _ = lssnl_training_set(4000, 1, progress=False)
+    return fit_lss_nl(traj)[0], "identified here: lssnl_training_set(4000, 1), fit_lss_nl"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", help="an LSS-NL model file (default: identify one, lssnl_training_set(4000, 1))")
@@ -399,18 +413,7 @@ def main(argv=None):
     from jbc.sims.weather import synthetic_weather
 
     t = time.perf_counter()
-    if args.model:
-        from jbc.models import load_lss_nl
-
-        model, _ = load_lss_nl(args.model)
-        model_text = args.model
-    else:
-        from jbc.experiments.datasets import lssnl_training_set
-        from jbc.models import fit_lss_nl
-
-        traj, _ = lssnl_training_set(4000, 1, progress=False)
-        model, _ = fit_lss_nl(traj)
-        model_text = "identified here: lssnl_training_set(4000, 1), fit_lss_nl"
+    model, model_text = bench_model(args.model)
     weather = synthetic_weather("barcelona", seed=1, years=1)
     problem = problem_after_rule_based(model, weather, start="02-10")
     setup = time.perf_counter() - t

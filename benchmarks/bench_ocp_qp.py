@@ -25,6 +25,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from bench_mpc import bench_model  # this folder is on sys.path when run as a script
 
 
 class _Recorder:
@@ -64,17 +65,7 @@ def main(argv=None):
     from jbc.solvers import ClarabelBackend, SqpSettings, solve, solve_ocp_qp
     from jbc.solvers.riccati_backend import to_ocp
 
-    if args.model:
-        from jbc.models import load_lss_nl
-
-        model, _ = load_lss_nl(args.model)
-        model_text = args.model
-    else:
-        from jbc.experiments.datasets import lssnl_training_set
-        from jbc.models import fit_lss_nl
-
-        model, _ = fit_lss_nl(lssnl_training_set(4000, 1, progress=False)[0])
-        model_text = "identified here: lssnl_training_set(4000, 1), fit_lss_nl"
+    model, model_text = bench_model(args.model)
     problem = problem_after_rule_based(model, synthetic_weather("barcelona", seed=1, years=1), start="02-10")
     recorder = _Recorder()
     solve(problem, settings=SqpSettings(max_iter=12, backend=recorder))

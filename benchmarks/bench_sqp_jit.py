@@ -22,6 +22,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from bench_mpc import bench_model  # this folder is on sys.path when run as a script
 
 
 def main(argv=None):
@@ -37,17 +38,7 @@ def main(argv=None):
     from jbc.solvers import SqpSettings, default_controls, solve
     from jbc.solvers.sqp_jit import solve_jit
 
-    if args.model:
-        from jbc.models import load_lss_nl
-
-        model, _ = load_lss_nl(args.model)
-        model_text = args.model
-    else:
-        from jbc.experiments.datasets import lssnl_training_set
-        from jbc.models import fit_lss_nl
-
-        model, _ = fit_lss_nl(lssnl_training_set(4000, 1, progress=False)[0])
-        model_text = "identified here: lssnl_training_set(4000, 1), fit_lss_nl"
+    model, model_text = bench_model(args.model)
     weather = synthetic_weather("barcelona", seed=1, years=1)
     top = max(args.batch)
     problems = [problem_after_rule_based(model, weather, start=f"02-{10 + i:02d}") for i in range(top)]

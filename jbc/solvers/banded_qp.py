@@ -28,7 +28,7 @@ import scipy.sparse as sp
 from jbc.constraints import HP_INDEX, LOWER, TANK_INDICES, UPPER
 from jbc.solvers.qp import QP, Cone, StageStructure
 
-__all__ = ["BandedLayout", "state_scale"]
+__all__ = ["BandedLayout", "stage_rows", "state_scale"]
 
 N_U, N_Y = 9, 8
 
@@ -54,29 +54,28 @@ class BandedLayout:
         self.ir = o + N_U + 1 + N_Y + np.arange(n_r)       # [H, n_r]: the support slack
         self.ixn = o + N_U + 1 + N_Y + n_r + np.arange(n)  # [H, n]: x_{k+1}
         self.n_vars = H * nb
-        n_tank = 0 if tank_margin is None else len(TANK_INDICES)
-        # row offsets by group
-        sizes = {"dyn": H * n, "epi": 2 * H, "comf": 2 * N_Y * H, "supp": n_r * H, "snn": (N_Y + n_r) * H,
-                 "tank": n_tank * H, "box": 2 * N_U * H}
+        per_stage = stage_rows(n_r, tank_margin is not None)
+        # row offsets by group: the dynamics, then each inequality group for all blocks
+        sizes = {"dyn": H * n, **{name: H * (sl.stop - sl.start) for name, sl in per_stage.items()}}
         self.rows, r = row_groups(sizes)
         self.n_rows = r
         self.cones = (Cone("zero", sizes["dyn"]), Cone("nonneg", r - sizes["dyn"]))
-        self.stages = self._stage_structure(sizes)
+        self.stages = self._stage_structure(per_stage)
         self._build_pattern()
 
-    def _stage_structure(self, sizes: dict) -> StageStructure:
+    def _stage_structure(self, per_stage: dict) -> StageStructure:
         """The stages (`StageStructure`): each block's ``w_k = (u_k, t_k, s_k, σ_k)`` and ``x_{k+1}``; every
-        inequality group is stage-major, so row ``i`` of a group of ``g`` rows per stage is in stage ``i // g``."""
-        H = self.H
-        stage, local, offset = [], [], 0
-        for name in ("epi", "comf", "supp", "snn", "tank", "box"):
-            g = sizes[name] // H
+        inequality group is stage-major, so row ``i`` of a group of ``g`` rows per stage is in stage ``i // g``
+        at the group's place ``per_stage`` in the stage's rows."""
+        stage, local = [], []
+        for sl in per_stage.values():
+            g = sl.stop - sl.start
             if g:
-                i = np.arange(sizes[name])
+                i = np.arange(self.H * g)
                 stage.append(i // g)
-                local.append(offset + i % g)
-                offset += g
-        return StageStructure(H, self.n, self.block - self.n, offset, np.concatenate(stage), np.concatenate(local))
+                local.append(sl.start + i % g)
+        p = max(sl.stop for sl in per_stage.values())
+        return StageStructure(self.H, self.n, self.block - self.n, p, np.concatenate(stage), np.concatenate(local))
 
     # --- pattern -----------------------------------------------------------------------------------
     def _row(self, name: str, shape) -> np.ndarray:
@@ -205,6 +204,14 @@ class BandedLayout:
         comf = z[slice(*self.rows["comf"])].reshape(H, 2, N_Y)
         supp = z[slice(*self.rows["supp"])].reshape(H, self.n_r)
         return -mu, comf[:, 1] - comf[:, 0], (epi[:, 0] - epi[:, 1])[:, None], -supp
+
+
+def stage_rows(n_r: int, tank: bool) -> dict[str, slice]:
+    """``{group: slice}``: where each inequality group sits among one block's rows, in the QP's order
+    (epigraph 2, comfort 2 x 8, support ``n_r``, slack signs 8 + ``n_r``, tank rule 4 or none, box 2 x 9)."""
+    per = {"epi": 2, "comf": 2 * N_Y, "supp": n_r, "snn": N_Y + n_r, "tank": len(TANK_INDICES) if tank else 0,
+           "box": 2 * N_U}
+    return {name: slice(lo, hi) for name, (lo, hi) in row_groups(per)[0].items()}
 
 
 def row_groups(sizes: dict) -> tuple[dict, int]:

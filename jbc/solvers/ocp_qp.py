@@ -77,13 +77,17 @@ class OcpQP(Struct):
     d: jax.Array
     x0: jax.Array
 
+    @staticmethod
+    def shapes(H: int, n: int, m: int, p: int) -> dict[str, tuple[int, ...]]:
+        """Every field's shape for ``H`` stages, ``n`` states, ``m`` stage variables, ``p`` inequality rows."""
+        return {"Q": (H, n, n), "S": (H, m, n), "R": (H, m, m), "q": (H, n), "r": (H, m), "QH": (n, n), "qH": (n,),
+                "A": (H, n, n), "B": (H, n, m), "b": (H, n), "C": (H, p, n), "D": (H, p, m), "d": (H, p), "x0": (n,)}
+
     def __check_init__(self) -> None:
         H, n, m = self.B.shape[-3:]
         p = self.C.shape[-2]
         lead = self.B.shape[:-3]
-        want = {"Q": (H, n, n), "S": (H, m, n), "R": (H, m, m), "q": (H, n), "r": (H, m), "QH": (n, n),
-                "qH": (n,), "A": (H, n, n), "b": (H, n), "C": (H, p, n), "D": (H, p, m), "d": (H, p), "x0": (n,)}
-        for name, shape in want.items():
+        for name, shape in self.shapes(H, n, m, p).items():
             got = tuple(jnp.shape(getattr(self, name)))
             if got != lead + shape:
                 raise ValueError(f"OcpQP.{name}: expected shape {list(lead + shape)} (H={H}, n={n}, m={m}, p={p} "
@@ -348,19 +352,20 @@ def solve_ocp_qp(qp: OcpQP, settings: IpmSettings = IpmSettings()) -> OcpSolutio
         return (residual < tol_inf) & (bz < -tol_inf) & (size > _DIVERGED)
 
     def status_of(it, k):
-        _, primal, dual, gap = measures(it)
+        """``(status, residuals)`` of an iterate (-1: go on); the residuals serve the next Newton step."""
+        res, primal, dual, gap = measures(it)
         f = qp.objective(it[0], it[1])
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in it]))
         converged = (primal < tol_feas) & (dual < tol_feas) & (gap < tol_abs + tol_rel * jnp.abs(f))
-        return jnp.where(~finite, Status.NUMERICAL_ERROR,
-                         jnp.where(converged, Status.OK,
-                                   jnp.where(certificate(it), Status.PRIMAL_INFEASIBLE,
-                                             jnp.where(k >= settings.max_iter, Status.MAX_ITERATIONS, -1))))
+        status = jnp.where(~finite, Status.NUMERICAL_ERROR,
+                           jnp.where(converged, Status.OK,
+                                     jnp.where(certificate(it), Status.PRIMAL_INFEASIBLE,
+                                               jnp.where(k >= settings.max_iter, Status.MAX_ITERATIONS, -1))))
+        return status, res
 
     def body(carry):
-        it, k, _ = carry
+        it, k, _, res = carry
         x, w, nu, lam, s = it
-        res, _, _, _ = measures(it)
         sigma = lam / s
         fac = _factor(qp, sigma)
         mu = jnp.sum(s * lam) / (H * p)
@@ -377,12 +382,12 @@ def solve_ocp_qp(qp: OcpQP, settings: IpmSettings = IpmSettings()) -> OcpSolutio
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in new]))
         # a step that is not finite ends the loop at the last finite iterate
         it = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new, it)
-        status = jnp.where(finite, status_of(it, k + 1), Status.NUMERICAL_ERROR)
-        return it, k + 1, status
+        status, res = status_of(it, k + 1)
+        return it, k + 1, jnp.where(finite, status, Status.NUMERICAL_ERROR), res
 
     it0 = (x, w, nu, lam, s)
-    it, k, status = jax.lax.while_loop(lambda c: c[2] < 0, body, (it0, jnp.asarray(0, jnp.int32),
-                                                                 status_of(it0, 0)))
+    it, k, status, _ = jax.lax.while_loop(lambda c: c[2] < 0, body, (it0, jnp.asarray(0, jnp.int32),
+                                                                    *status_of(it0, 0)))
     x, w, nu, lam, s = it
     _, primal, dual, gap = measures(it)
     return OcpSolution(x=x, w=w, nu=nu, lam=lam, s=s, status=status.astype(jnp.int32), iterations=k,

@@ -150,8 +150,7 @@ def to_ocp(qp: QP) -> OcpQP:
         raise ValueError("to_ocp: qp.stages: expected a StageStructure (a QP built by a BandedLayout), got None")
     H, n, m, p = st.H, st.n, st.m, st.p
     mp = _maps_of(qp)
-    arr = {"Q": (H, n, n), "S": (H, m, n), "R": (H, m, m), "q": (H, n), "r": (H, m), "QH": (n, n), "qH": (n,),
-           "A": (H, n, n), "B": (H, n, m), "b": (H, n), "C": (H, p, n), "D": (H, p, m), "d": (H, p)}
+    arr = OcpQP.shapes(H, n, m, p)
     out = {k: np.zeros(int(np.prod(v))) for k, v in arr.items()}
     for name, (entry, pos, tpos) in mp.P:
         v = qp.P.data[entry]
@@ -174,7 +173,7 @@ def to_ocp(qp: QP) -> OcpQP:
         out[name][pos] = qp.q[mask]
     for name, (mask, pos) in mp.b:
         out[name][pos] = qp.b[mask]
-    return OcpQP(x0=np.zeros(n), **{k: out[k].reshape(arr[k]) for k in arr})
+    return OcpQP(**{k: out[k].reshape(arr[k]) for k in arr})
 
 
 @functools.lru_cache(maxsize=8)

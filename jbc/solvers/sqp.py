@@ -297,15 +297,24 @@ _output_vjp = jax.jit(output_vjp)
 _reduced_adjoint = jax.jit(reduced_adjoint)
 
 
-def _initial_weights(problem: MpcProblem, ev, n: int):
-    """Multiplier estimates before any QP: ``d|e|/de = sign(e)`` and the penalties' sides for comfort and support."""
+def _initial_weights(problem: MpcProblem, ev, n: int, xp=np):
+    """Multiplier estimates before any QP: ``d|e|/de = sign(e)`` and the penalties' sides for comfort and support
+    (``xp``: NumPy, or `jax.numpy` for the jitted SQP)."""
     cfg = problem.config
     low, high = cfg.band
-    y = np.asarray(ev.y)
-    w_y = cfg.rho * ((y > high).astype(float) - (y < low).astype(float))
-    w_z = np.sign(np.asarray(ev.p_grid))[:, None]
-    w_r = -cfg.support_rho * (np.asarray(ev.r) < cfg.support_min).astype(float)
-    return np.zeros((y.shape[0], n)), w_y, w_z, w_r
+    y, p_grid, r = (xp.asarray(v) for v in (ev.y, ev.p_grid, ev.r))
+    w_y = cfg.rho * ((y > high).astype(y.dtype) - (y < low).astype(y.dtype))
+    w_z = xp.sign(p_grid)[:, None]
+    w_r = -cfg.support_rho * (r < cfg.support_min).astype(y.dtype)
+    return xp.zeros((y.shape[0], n), y.dtype), w_y, w_z, w_r
+
+
+def _bfgs_start(bfgs_init: float, scale, H: int):
+    """The first per-block BFGS matrices ``[H, n + 9, n + 9]``: ``bfgs_init * I`` in the QP's scaled variables
+    (NumPy in, NumPy out; traceable, for the jitted SQP)."""
+    xp = np if isinstance(scale, np.ndarray) else jnp
+    d = bfgs_init / xp.concatenate([scale, xp.ones(9, scale.dtype)]) ** 2
+    return xp.broadcast_to(xp.diag(d), (H, d.shape[0], d.shape[0]))
 
 
 def _check_problem(problem: MpcProblem) -> None:
@@ -422,8 +431,7 @@ class _BandedForm:
         self.lin = jax.tree_util.tree_map(np.asarray, lin)
         self.scale = state_scale(self.lin)  # the QP's state scaling, fixed for the problem
         if settings.curvature == "bfgs":  # bfgs_init * I in the QP's scaled variables
-            B = np.broadcast_to(np.diag(settings.bfgs_init / np.concatenate([self.scale, np.ones(9)]) ** 2),
-                                (H, n + 9, n + 9))
+            B = _bfgs_start(settings.bfgs_init, self.scale, H)
         elif settings.curvature == "none":
             B = np.zeros((H, n + 9, n + 9))
         self.x_bar, self.B = np.asarray(ro.x), np.array(B)

@@ -23,11 +23,12 @@ import jax.numpy as jnp
 
 from jbc.constraints import HP_INDEX, LOWER, TANK_INDICES, UPPER
 from jbc.pytree import Struct
-from jbc.solvers.banded_qp import N_U, N_Y, state_scale
+from jbc.solvers.banded_qp import N_U, N_Y, stage_rows, state_scale
 from jbc.solvers.linearize import linearize, rollout
 from jbc.solvers.mpc_problem import MpcProblem, evaluate_outputs
 from jbc.solvers.ocp_qp import IpmSettings, OcpQP, solve_ocp_qp
-from jbc.solvers.sqp import SqpSettings, _bfgs_update, _curvature, _lagrangian_gradients, next_radius
+from jbc.solvers.sqp import (SqpSettings, _bfgs_start, _bfgs_update, _curvature, _initial_weights,
+                             _lagrangian_gradients, next_radius)
 from jbc.status import Status
 
 __all__ = ["JitSqpSolution", "banded_ocp", "solve_jit"]
@@ -52,17 +53,6 @@ class JitSqpSolution(Struct):
     qp_iterations: jax.Array
 
 
-def _rows(n_r: int, tank: bool) -> dict:
-    """The inequality rows of a stage, in `BandedLayout`'s group order: ``{group: slice}``."""
-    sizes = {"epi": 2, "comf": 2 * N_Y, "supp": n_r, "snn": N_Y + n_r, "tank": len(TANK_INDICES) if tank else 0,
-             "box": 2 * N_U}
-    out, r = {}, 0
-    for name, size in sizes.items():
-        out[name] = slice(r, r + size)
-        r += size
-    return out
-
-
 def banded_ocp(lin, x_bar, u_bar, curvature, *, p_other, p_pv, rho, band, radius, scale, tank_margin,
                support=(0.0, 0.0)) -> OcpQP:
     """`jbc.solvers.banded_qp.BandedLayout.build`'s QP in stage form: an `OcpQP` in JAX (traceable).
@@ -84,7 +74,7 @@ def banded_ocp(lin, x_bar, u_bar, curvature, *, p_other, p_pv, rho, band, radius
     x_prev = jnp.concatenate([jnp.zeros((1, n), xb.dtype), xb[1:]])  # x̄_k where x_k is a variable
     dt = xb.dtype
     zeros = lambda *s: jnp.zeros(s, dt)  # noqa: E731
-    rows = _rows(n_r, tank_margin is not None)
+    rows = stage_rows(n_r, tank_margin is not None)
     p = rows["box"].stop
     iu, it, is_, ir = slice(0, N_U), N_U, slice(N_U + 1, N_U + 1 + N_Y), slice(N_U + 1 + N_Y, m)
 
@@ -158,7 +148,7 @@ def _model_value(sol, x_bar, u_bar, curvature, rho, rho_r, scale):
 
 def _weights(sol, scale, n_r: int, tank: bool):
     """Lagrangian weights ``(w_f, w_y, w_z, w_r)`` from the QP's duals, as `BandedLayout.weights`."""
-    rows = _rows(n_r, tank)
+    rows = stage_rows(n_r, tank)
     lam = sol.lam
     e, cl = rows["epi"].start, rows["comf"].start
     w_y = lam[:, cl + N_Y:cl + 2 * N_Y] - lam[:, cl:cl + N_Y]
@@ -203,14 +193,9 @@ def solve_jit(problem: MpcProblem, u0: jax.Array, settings: SqpSettings = SqpSet
     lin = linearize(problem, ro.x, u)
     scale = state_scale(lin)
     if settings.curvature == "bfgs":
-        B = jnp.broadcast_to(jnp.diag(settings.bfgs_init / jnp.concatenate([scale, jnp.ones(N_U)]) ** 2),
-                             (H, n + N_U, n + N_U))
+        B = _bfgs_start(settings.bfgs_init, scale, H)
     else:
-        y = ev.y
-        low, high = cfg.band
-        w0 = (jnp.zeros((H, n)), cfg.rho * ((y > high).astype(y.dtype) - (y < low).astype(y.dtype)),
-              jnp.sign(ev.p_grid)[:, None], -cfg.support_rho * (ev.r < cfg.support_min).astype(y.dtype))
-        B = curvature_at(ro, u, w0)
+        B = curvature_at(ro, u, _initial_weights(problem, ev, n, jnp))
     nan = jnp.full((K,), jnp.nan)
 
     def qp_at(u, x_bar, lin, B, radius):

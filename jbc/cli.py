@@ -277,10 +277,18 @@ def _cmd_simulate(args) -> int:
 
 
 def _is_oracle(args) -> bool:
-    return str(args.model) == "oracle" and not args.model.is_file()
+    return any(str(m) == "oracle" and not m.is_file() for m in args.model)
 
 
 def _check_mpc(args) -> None:
+    if _is_oracle(args) and len(args.model) > 1:
+        raise _UsageError("jbc mpc", "--model oracle: run the oracle alone (one --model)")
+    if args.batch and (_is_oracle(args) or args.plant != "jax" or args.forecast_error != "perfect"):
+        raise _UsageError("jbc mpc", "--batch: LSS-NL model files on --plant jax with perfect forecasts only")
+    stems = [m.stem for m in args.model]
+    if len(set(stems)) < len(stems):
+        twice = ", ".join(sorted({s for s in stems if stems.count(s) > 1}))
+        raise _UsageError("jbc mpc", f"--model: two files share the name {twice}; results are written by file name")
     if _is_oracle(args) and args.plant != "jax":
         raise _UsageError("jbc mpc", "--model oracle: the oracle is the JAX plant itself; it controls --plant jax only")
     if _is_oracle(args) and (args.support_min or args.jacobian_lags != "auto" or args.reduced_order != "auto"):
@@ -304,19 +312,23 @@ def _cmd_mpc(args) -> int:
                                                  curvature=args.curvature, qp_form=args.qp_form,
                                                  power_bias_blocks=args.power_bias, forecast_error=args.forecast_error,
                                                  forecast_seed=args.forecast_seed)
+            controllers = {name: controller}
         else:
-            name, controller = mpc_controller(args.model, backoff_k=args.backoff, support_min=args.support_min,
+            controllers = dict(mpc_controller(path, backoff_k=args.backoff, support_min=args.support_min,
                                               horizon=args.horizon, max_iter=args.max_iter,
                                               curvature=args.curvature, qp_form=args.qp_form,
                                               jacobian_lags=args.jacobian_lags, reduced_order=args.reduced_order,
                                               power_bias_blocks=args.power_bias, forecast_error=args.forecast_error,
-                                              forecast_seed=args.forecast_seed)
-        runs = run_controllers({name: controller}, plant, weather, start=args.start, days=args.days,
+                                              forecast_seed=args.forecast_seed, jitted=args.batch)
+                               for path in args.model)
+        runs = run_controllers(controllers, plant, weather, start=args.start, days=args.days,
                                warmup_days=args.warmup_days, out=args.out, weather_label=label,
                                force=args.force, log=print, progress=not args.quiet,
-                               forecast_error=LEVELS[args.forecast_error], forecast_seed=args.forecast_seed)
+                               forecast_error=LEVELS[args.forecast_error], forecast_seed=args.forecast_seed,
+                               batch=args.batch)
     print(runs.table)
-    print(f"\nresults: {args.out}/ ({name}.h5 with the per-step solver records, {name}.png, kpis.md)")
+    names = ", ".join(f"{name}.h5" for name in controllers)
+    print(f"\nresults: {args.out}/ ({names} with the per-step solver records, their .png figures, kpis.md)")
     return 0
 
 
@@ -612,9 +624,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "Clarabel QPs) with perfect forecasts (or --forecast-error); writes the trajectory with each "
                         "step's solver records (HDF5), a figure and the KPI table to --out. Resumes from its "
                         "checkpoint.")
-    p.add_argument("--model", type=_model_file, required=True,
+    p.add_argument("--model", type=_model_file, required=True, nargs="+", metavar="MODEL",
                    help="a model file: LSS-NL (jbc identify) or ENC-DEC (jbc train); or 'oracle': the JAX plant "
-                        "itself with relaxed switching, its state known (the bound for every learned model)")
+                        "itself with relaxed switching, its state known (the bound for every learned model). "
+                        "Several files: one run each, one after another (or with --batch as one program)")
+    p.add_argument("--batch", action="store_true",
+                   help="run the models' closed loops as one program (the MPC in JAX, its QPs by a Riccati "
+                        "interior-point method, the loops under vmap; LSS-NL, the JAX plant, perfect forecasts): "
+                        "the same files per model as one by one")
     p.add_argument("--backoff", type=_backoff, default=None,
                    help="comfort back-off, K: the optimiser sees [19 + K, 24 - K] (default: the model family's, "
                         f"{_family_defaults('backoff_k', ' K')}; the paper's is 0)")

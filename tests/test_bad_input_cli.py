@@ -91,6 +91,9 @@ def test_numbers_are_checked_at_parse_time(argv, message, capsys, monkeypatch, t
     (["mpc", "--model", "m.h5", "--backoff", "2.5"], "--backoff: expected a back-off in [0, 2.5) K"),
     (["mpc", "--model", "m.h5", "--backoff", "-1"], "--backoff: expected a finite back-off in K >= 0, got -1"),
     (["mpc", "--model", "models"], "--model: models is a folder, expected an .h5 model file or 'oracle'"),
+    (["mpc", "--model", "oracle", "m.h5"], "--model oracle: run the oracle alone"),
+    (["mpc", "--model", "m.h5", "--batch", "--plant", "energyplus"], "--batch: LSS-NL model files on --plant jax"),
+    (["mpc", "--model", "m.h5", "models/../m.h5"], "--model: two files share the name m"),
     (["simulate", "--start", "13-40"], "--start: expected a date MM-DD or YYYY-MM-DD, optionally with ' HH:MM' "
                                        "(local standard time), got '13-40'"),
     (["mpc", "--model", "oracle", "--start", "02-30"], "--start: expected a date MM-DD or YYYY-MM-DD"),

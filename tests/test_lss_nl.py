@@ -97,6 +97,29 @@ def test_protocol_jit_grad_and_vmap(fitted, data):
     assert_allclose(ys[1], m2.predict(m2.init_state(past), u_f)[0], rtol=1e-10)
 
 
+def test_stacking_ridges_of_different_sizes_pads_them_without_changing_a_prediction():
+    """`stack(pad=True)` of a 200-centre and a 120-centre model: under vmap, predictions, their Jacobian and
+    the kernel density equal each model's alone (1e-12: the padded points' kernel is exactly 0)."""
+    from tests.helpers import synthetic_lss_nl
+    big, small = synthetic_lss_nl(0), synthetic_lss_nl(1, centres=120)
+    with pytest.raises(ValueError, match="pad=True"):
+        stack([big, small])
+    both = stack([big, small], pad=True)
+    assert both.ridge.x_train.shape[:2] == (2, 200)
+    u = jnp.asarray(np.random.default_rng(0).normal(size=(6, len(signals.MODEL_INPUTS)))) + 10.0
+    y0 = jnp.full(len(signals.OUTPUTS), 20.0)
+
+    def outputs(m):
+        state = m.init_state(jnp.full((8, len(signals.MODEL_INPUTS) + len(signals.OUTPUTS) + 1), 15.0))
+        y, z = m.predict(state, u)
+        return z, jax.jacfwd(lambda v: m.predict(state, v)[1])(u), m.support(u[0], y0)
+
+    stacked = jax.jit(jax.vmap(outputs))(both)
+    for i, m in enumerate((big, small)):
+        for got, want in zip(stacked, jax.jit(outputs)(m)):
+            assert_allclose(got[i], want, rtol=1e-12, atol=1e-12)
+
+
 def test_vmapped_fit_runs_one_lapack_call_at_a_time():
     # two unordered batched LAPACK calls deadlock XLA's CPU runtime on a 2-thread pool (`jbc._lapack`)
     args = (jnp.zeros((2, 300, 12)), jnp.zeros((2, 300, 8)), jnp.zeros((2, 300, 1)))

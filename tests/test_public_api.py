@@ -38,9 +38,9 @@ PUBLIC = {
         "train_enc_dec",
     ],
     "jbc.control": [
-        "ClosedLoopResult", "Controller", "Forecast", "HeatingCurve", "MpcController", "MpcState", "Observation",
-        "RULE_BASED", "RuleBased", "Status", "StepInfo", "block_step", "initial_carry", "open_loop_controls", "rollout",
-        "rule_based", "run_closed_loop",
+        "ClosedLoopResult", "Controller", "Forecast", "HeatingCurve", "JitMpcController", "MpcController", "MpcState",
+        "Observation", "RULE_BASED", "RuleBased", "Status", "StepInfo", "block_step", "initial_carry",
+        "open_loop_controls", "rollout", "rule_based", "run_closed_loop", "run_closed_loops",
     ],
     "jbc.experiments": [
         "CONTROL_SETS", "CalibrationResult", "ControllerRuns", "Dataset", "Identified", "LossScales", "MULTIPLIERS",

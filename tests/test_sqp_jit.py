@@ -10,9 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jbc.constraints import LOWER, UPPER
 from jbc.solvers import ClarabelBackend, MpcConfig, RiccatiBackend, SqpSettings, default_controls, linearize, \
-    rollout, solve
-from jbc.solvers.banded_qp import state_scale
+    riccati_backend, rollout, solve, sqp_jit
+from jbc.solvers.banded_qp import N_U, state_scale
 from jbc.solvers.riccati_backend import to_ocp
 from jbc.solvers.sqp import _layout
 from jbc.solvers.sqp_jit import banded_ocp, solve_jit
@@ -74,6 +75,8 @@ def test_the_jitted_sqp_under_vmap_follows_the_host_sqp(batched):
         assert_allclose(out.merits[i][:host.iterations], host.merits, rtol=1e-9)
         assert_allclose(out.u_c[i], host.u_c, rtol=0, atol=1e-9)
         assert np.all(np.isnan(np.asarray(out.merits[i][host.iterations:])))
+        for name in ("y", "z", "p_grid"):  # the plan's predictions
+            assert_allclose(getattr(out, name)[i], getattr(host, name), rtol=0, atol=1e-8, err_msg=name)
 
 
 def test_the_jitted_sqp_against_the_clarabel_path(batched):
@@ -87,6 +90,39 @@ def test_the_jitted_sqp_against_the_clarabel_path(batched):
         assert int(out.status[i]) == host.status and int(out.iterations[i]) == host.iterations
         assert_allclose(out.merits[i][:host.iterations], host.merits, rtol=1e-3)
         assert float(out.objective[i]) <= float(out.merits[i][0]) + 1e-9  # the merit never rises
+
+
+def _trust_region_infeasible(solve_qp):
+    """``solve_qp`` (an `OcpQP` solver) reporting every QP whose control box is the trust region's (a row
+    tighter than the controls' bounds; the box is the last row group) as primal infeasible."""
+    def wrapped(ocp, *args, **kwargs):
+        sol = solve_qp(ocp, *args, **kwargs)
+        bx = ocp.d.shape[-1] - 2 * N_U
+        boxed = jnp.any(ocp.d[:, bx:bx + N_U] < UPPER) | jnp.any(-ocp.d[:, bx + N_U:] > LOWER)
+        return dataclasses.replace(sol, status=jnp.where(boxed, Status.PRIMAL_INFEASIBLE, sol.status).astype(
+            sol.status.dtype))
+    return wrapped
+
+
+def test_a_qp_infeasible_within_its_trust_region_is_solved_again_without_it(batched, monkeypatch):
+    """With every QP inside a trust region reported infeasible, in both paths: the jitted SQP under vmap
+    re-solves each without the region (in a pass of its own, keeping the iterate and the count) and still
+    follows the host SQP, which re-solves it in the same iteration (1e-9, as above)."""
+    problems, settings, _ = batched
+    monkeypatch.setattr(sqp_jit, "solve_ocp_qp", _trust_region_infeasible(sqp_jit.solve_ocp_qp))
+    stack = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *problems)
+    out = jax.jit(jax.vmap(functools.partial(solve_jit, settings=settings)))(
+        stack, jnp.stack([jnp.asarray(default_controls(H))] * 2))
+    host_qp = jax.jit(_trust_region_infeasible(functools.partial(riccati_backend.solve_ocp_qp,
+                                                                 settings=RiccatiBackend().settings)))
+    monkeypatch.setattr(riccati_backend, "_compiled", lambda ipm: host_qp)
+    for i, problem in enumerate(problems):
+        host = solve(problem, default_controls(H), settings=dataclasses.replace(settings, backend=RiccatiBackend()))
+        assert host.radii[0] == settings.radius and host.radii[1] == np.inf  # the host re-solved
+        assert int(out.status[i]) == host.status and int(out.iterations[i]) == host.iterations
+        assert np.all(np.asarray(out.radii[i][:host.iterations]) == np.inf)
+        assert_allclose(out.merits[i][:host.iterations], host.merits, rtol=1e-9)
+        assert_allclose(out.u_c[i], host.u_c, rtol=0, atol=1e-9)
 
 
 @pytest.mark.slow

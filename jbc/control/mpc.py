@@ -64,7 +64,7 @@ from jbc.pytree import Struct
 from jbc.solvers.mpc_problem import MpcConfig, MpcProblem
 from jbc.solvers.sqp import SqpSettings, default_backend, default_controls, solve
 
-__all__ = ["SOLVER_FAILURES", "MpcController", "MpcState", "PowerBias"]
+__all__ = ["SOLVER_FAILURES", "MpcController", "MpcState", "PowerBias", "initial_state", "observe_block", "step_problem"]
 
 #: What `jbc.solvers.sqp.solve` may raise as a solver outcome: numerical failures of its host-side
 #: arithmetic and linear algebra. The QP backends return their solvers' own failures (Clarabel's
@@ -91,6 +91,9 @@ class MpcState(Struct):
     plan: jax.Array
     has_plan: jax.Array
     p_th_bias: object = None
+
+    #: equal in every instance of a batch (`jbc.control.batch.carry_axes`): the blocks observed so far
+    shared_in_batch = ("n_seen",)
 
 
 class PowerBias(Struct):
@@ -124,6 +127,38 @@ def _init_state(predictor, past):
 @jax.jit
 def _block_support(predictor, u, y):
     return predictor.support(u, y)
+
+
+def observe_block(state: MpcState, observation: Observation, power_bias_blocks: int):
+    """The MPC's bookkeeping of one observation (pure JAX): ``(past, observed, n_seen, n_missing, shifted
+    plan, p_th bias)``, as `MpcState`'s fields after the block and the previous plan shifted by one block."""
+    row = jnp.asarray(observation.values)[np.array([observation.channels.index(c) for c in MODEL_CHANNELS])]
+    seen = jnp.isfinite(row)
+    past = jnp.concatenate([state.past[1:], jnp.where(seen, row, 0)[None].astype(state.past.dtype)])
+    observed = jnp.concatenate([state.observed[1:], seen[None]])
+    n_missing = jnp.sum(~seen).astype(jnp.int32)
+    shifted = jnp.concatenate([state.plan[1:], state.plan[-1:]])
+    bias = state.p_th_bias
+    if bias is not None:
+        bias = bias.update(row[MODEL_CHANNELS.index("p_th")], power_bias_blocks)
+    return past, observed, state.n_seen + 1, n_missing, shifted, bias
+
+
+def step_problem(predictor, state, forecast: Forecast, config: MpcConfig, p_th_bias=0.0) -> MpcProblem:
+    """The step's `MpcProblem` from a predictor state and the forecasts (``H`` rows); ``p_th_bias`` (kW) is
+    added to every block's ``p_th`` (it enters with the other loads)."""
+    u_nc = jnp.stack([forecast[c] for c in signals.DISTURBANCES], axis=-1)
+    return MpcProblem(predictor, state, u_nc, forecast["p_other"] + p_th_bias, forecast["p_pv"], config)
+
+
+def initial_state(horizon: int, n_past: int, power_bias_blocks: int) -> MpcState:
+    """The MPC's state before its first observation."""
+    dtype = jnp.result_type(float)
+    shape = (n_past, len(MODEL_CHANNELS))
+    bias = (PowerBias(jnp.asarray(0.0, dtype), jnp.asarray(0, jnp.int32), jnp.asarray(jnp.nan, dtype))
+            if power_bias_blocks else None)
+    return MpcState(jnp.zeros(shape, dtype), jnp.zeros(shape, bool), jnp.asarray(0, jnp.int32),
+                    jnp.asarray(default_controls(horizon), dtype), jnp.asarray(False), bias)
 
 
 class MpcController:
@@ -186,21 +221,14 @@ class MpcController:
         return (self.predictor, self.fallback), text
 
     def init(self) -> MpcState:
-        dtype = jnp.result_type(float)
-        shape = (self.n_past, len(MODEL_CHANNELS))
-        bias = (PowerBias(jnp.asarray(0.0, dtype), jnp.asarray(0, jnp.int32), jnp.asarray(jnp.nan, dtype))
-                if self.power_bias_blocks else None)
-        return MpcState(jnp.zeros(shape, dtype), jnp.zeros(shape, bool), jnp.asarray(0, jnp.int32),
-                        jnp.asarray(default_controls(self.horizon), dtype), jnp.asarray(False), bias)
+        return initial_state(self.horizon, self.n_past, self.power_bias_blocks)
 
     def problem(self, state, forecast: Forecast, p_th_bias=0.0) -> MpcProblem:
         """The step's `MpcProblem` from a predictor state and the forecasts (``H`` rows).
 
         ``p_th_bias`` (kW) is added to every block's ``p_th``; it enters with the other loads.
         """
-        u_nc = jnp.stack([forecast[c] for c in signals.DISTURBANCES], axis=-1)
-        return MpcProblem(self.predictor, state, u_nc, forecast["p_other"] + p_th_bias, forecast["p_pv"],
-                          self.config)
+        return step_problem(self.predictor, state, forecast, self.config, p_th_bias)
 
     def _support(self, problem: MpcProblem, sol) -> jax.Array:
         """The predictor's support of the applied block (-1 for a predictor without one)."""
@@ -211,16 +239,7 @@ class MpcController:
 
     def act(self, state: MpcState, observation: Observation, forecast: Forecast):
         tic = time.perf_counter()
-        row = jnp.asarray(observation.values)[np.array([observation.channels.index(c) for c in MODEL_CHANNELS])]
-        seen = jnp.isfinite(row)
-        past = jnp.concatenate([state.past[1:], jnp.where(seen, row, 0)[None].astype(state.past.dtype)])
-        observed = jnp.concatenate([state.observed[1:], seen[None]])
-        n_seen = state.n_seen + 1
-        n_missing = jnp.sum(~seen).astype(jnp.int32)
-        shifted = jnp.concatenate([state.plan[1:], state.plan[-1:]])
-        bias = state.p_th_bias
-        if bias is not None:
-            bias = bias.update(row[MODEL_CHANNELS.index("p_th")], self.power_bias_blocks)
+        past, observed, n_seen, n_missing, shifted, bias = observe_block(state, observation, self.power_bias_blocks)
         b = 0.0 if bias is None else bias.value
         waiting = int(n_seen) < self.n_past
         if waiting or forecast.horizon != self.horizon:

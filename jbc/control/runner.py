@@ -187,6 +187,14 @@ def rollout(controller: Controller, plant: Plant, episode: Episode, n_blocks: in
     return carry, values, info
 
 
+def unlabelled(controller):
+    """``controller`` without its name where it keeps one as a static ``label`` field: a name is no part of
+    the program, so controllers differing in their names share one compiled loop."""
+    if "label" in getattr(controller, "__dataclass_fields__", {}):
+        return dataclasses.replace(controller, label="")
+    return controller
+
+
 @functools.partial(jax.jit, static_argnames=("admissible", "n", "types"))
 def _run_chunk(controller, plant, episode, carry, b0, forecast_error, *, admissible, n, types):
     """`rollout` of ``n`` blocks from ``b0`` (compiled once per chunk length).
@@ -236,13 +244,15 @@ def _save_checkpoint(path: Path, fingerprint: str, next_block: int, carry, rows_
             write_array(g, str(i), np.asarray(leaf))
 
 
-def _load_checkpoint(path: Path, fingerprint: str, carry_template):
+def _load_checkpoint(path: Path, fingerprint: str, carry_template, instances: int | None = None):
     """``(next_block, carry, values, info, complete, reasons)`` of a checkpoint of this run.
 
     Checked: the format version (6: older ones hold fewer records), the
     run's fingerprint, every array's checksum, the rows against
     ``next_block``, and each carry leaf's shape against ``carry_template``
     and its values finite (NaN only where the template has NaN).
+    ``instances``: a batch's checkpoint (`jbc.control.batch`), its rows
+    ``[next_block, instances, ...]``.
     """
     where = f"checkpoint {path}"
     with open_checked(path, "checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION,
@@ -261,10 +271,13 @@ def _load_checkpoint(path: Path, fingerprint: str, carry_template):
             raise ValueError(f"{where}: a missing or damaged attribute ({err}); delete it to start again") from None
         values = read_array(f, "values", where, bound=f"next_block={next_block}|complete={complete}")
         info = read_array(f, "info", where)
-        if values.ndim != 2 or len(values) != next_block or info.shape != (next_block, len(RUN_CHANNELS)):
+        batch = () if instances is None else (int(instances),)
+        if values.shape[:1 + len(batch)] != (next_block,) + batch or values.ndim != 2 + len(batch) \
+                or info.shape != (next_block,) + batch + (len(RUN_CHANNELS),):
+            rows = ", ".join(map(str, (next_block,) + batch))
             raise ValueError(f"{where}: arrays 'values' {list(values.shape)} and 'info' {list(info.shape)} do not "
-                             f"hold the {next_block} blocks run so far ([{next_block}, n] and "
-                             f"[{next_block}, {len(RUN_CHANNELS)}]); the file is damaged")
+                             f"hold the {next_block} blocks run so far ([{rows}, n] and "
+                             f"[{rows}, {len(RUN_CHANNELS)}]); the file is damaged")
         leaves, treedef = jax.tree_util.tree_flatten(carry_template)
         group = f["carry"]
         if len(group) != len(leaves):
@@ -347,12 +360,7 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
     if use_scan and not jittable:
         raise ValueError(f"run_closed_loop: use_scan: {getattr(controller, 'name', 'the controller')} on the "
                          f"{plant.name} cannot run inside lax.scan (both must be jittable)")
-    w = as_weather(weather)
-    t_start = start_seconds(start, w)
-    if jnp.result_type(float) != jnp.float64:
-        warnings.warn(FLOAT32_WARNING, RuntimeWarning, stacklevel=2)
-    total = warmup_blocks + n_blocks
-    t_run = t_start - warmup_blocks * CONTROL_STEP_S
+    w, t_start, total, t_run = run_period(weather, start, n_blocks, warmup_blocks)
     horizon = int(controller.horizon)
     errors = _seeded_forecast_error(forecast_error, forecast_seed, t_run)
     tic = time.perf_counter()
@@ -394,8 +402,8 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
             n = min(checkpoint_every, total - b)
             if use_scan:
                 t0 = time.perf_counter()
-                carry, vals, infos = _run_chunk(controller, plant, episode, carry, b, errors, admissible=admissible,
-                                                n=n, types=(type(controller), type(plant)))
+                carry, vals, infos = _run_chunk(unlabelled(controller), plant, episode, carry, b, errors,
+                                                admissible=admissible, n=n, types=(type(controller), type(plant)))
                 infos = np.array(infos)
                 # inside the scan nothing can time a step: record the chunk's wall time per block
                 infos[:, INFO_CHANNELS.index("solve_time_s")] = (time.perf_counter() - t0) / n
@@ -571,6 +579,16 @@ class RunningKpis:
             return ""
         return (f"P {self.grid / self.n:.2f} kW, P_th {self.thermal / self.n:.2f} kW, C {self.comfort / self.n:.3f} K, "
                 f"median step {np.median(self.step_s):.2f} s")
+
+
+def run_period(weather, start, n_blocks: int, warmup_blocks: int):
+    """``(weather, first recorded block's start, blocks in all, the run's start)`` (UTC seconds) of a closed
+    loop; warns once where it computes in float32."""
+    w = as_weather(weather)
+    t_start = start_seconds(start, w)
+    if jnp.result_type(float) != jnp.float64:
+        warnings.warn(FLOAT32_WARNING, RuntimeWarning, stacklevel=3)
+    return w, t_start, warmup_blocks + n_blocks, t_start - warmup_blocks * CONTROL_STEP_S
 
 
 def start_seconds(start, w) -> float:

@@ -32,7 +32,9 @@ import jax.numpy as jnp
 
 from jbc import __version__, calendar
 from jbc.constraints import AdmissibleSet
+from jbc.control.batch import run_closed_loops
 from jbc.control.mpc import MpcController
+from jbc.control.mpc_jit import JitMpcController
 from jbc.control.protocol import Controller
 from jbc.control.runner import ClosedLoopResult, run_closed_loop, start_seconds
 from jbc.eval.diagnostics import format_diagnostics, plot_prediction_diagnostics, prediction_diagnostics
@@ -77,7 +79,7 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
                     days: float = 59.0, warmup_days: float = 7.0, out: str | Path, weather_label: str = "",
                     force: bool = False, log: Callable[[str], None] | None = None,
                     progress: bool = False, forecast_error: ForecastError | None = None,
-                    forecast_seed: int = 0) -> ControllerRuns:
+                    forecast_seed: int = 0, batch: bool = False) -> ControllerRuns:
     """Run each controller on ``plant`` from ``start`` and write its results to ``out``.
 
     Args:
@@ -98,6 +100,12 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
       progress: progress bars.
       forecast_error, forecast_seed: errors of the forecasts the controllers
         see (`jbc.control.runner.run_closed_loop`'s; default: perfect).
+      batch: run the controllers that are not kept as one program
+        (`jbc.control.batch.run_closed_loops`: jittable controllers of one
+        structure, e.g. `jbc.control.JitMpcController` over several models,
+        on the JAX plant, perfect forecasts), checkpointed in
+        ``batch_<digest of their names>.checkpoint.h5``; the files written
+        are the same as one by one.
     """
     names = [c.name for c in controllers.values()]
     twice = sorted({n for n in names if names.count(n) > 1})
@@ -113,21 +121,45 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     log = log or (lambda line: None)
+    if batch and forecast_error is not None and not forecast_error.validate().is_perfect:
+        raise ValueError("run_controllers: batch: a batch runs with perfect forecasts; run controllers with "
+                         "forecast errors one by one")
     kpis, results, extra, sets, diagnostics = {}, {}, {}, {}, {}
+    records, kept = {}, {}
     for name, controller in controllers.items():
         ckpt, path = out / f"{name}.checkpoint.h5", out / f"{name}.h5"
-        record = _run_record(controller, plant, w, t_start, n_blocks, warm, label, forecast_error, forecast_seed)
-        res = None
+        records[name] = _run_record(controller, plant, w, t_start, n_blocks, warm, label, forecast_error,
+                                    forecast_seed)
         if force:
             ckpt.unlink(missing_ok=True)
-        elif ckpt.exists():
+        elif ckpt.exists() and not batch:
             done = _checkpoint_blocks(ckpt)
             if done is not None:
                 log(f"resuming {controller.name} at block {done} of {warm + n_blocks}")
         elif path.exists():
-            res = _kept(path, record, controller, log)
-        kept = res is not None
-        if not kept:
+            res = _kept(path, record=records[name], controller=controller, log=log)
+            if res is not None:
+                kept[name] = res
+    todo = [name for name in controllers if name not in kept]
+    ran, batch_ckpt = {}, out / f"batch_{digest(extra='|'.join(todo))[:12]}.checkpoint.h5"
+    if batch and todo:
+        if force:
+            batch_ckpt.unlink(missing_ok=True)
+        elif batch_ckpt.exists():
+            done = _checkpoint_blocks(batch_ckpt)
+            if done is not None:
+                log(f"resuming the batch of {len(todo)} at block {done} of {warm + n_blocks}")
+        ran = dict(zip(todo, run_closed_loops([controllers[n] for n in todo], plant, weather, start=start,
+                                              n_blocks=n_blocks, warmup_blocks=warm, checkpoint=batch_ckpt,
+                                              progress=progress)))
+    for name, controller in controllers.items():
+        ckpt, path, record = out / f"{name}.checkpoint.h5", out / f"{name}.h5", records[name]
+        kept_run = name in kept
+        if kept_run:
+            res = kept[name]
+        elif name in ran:
+            res = ran[name]
+        else:
             res = run_closed_loop(controller, plant, weather, start=start, n_blocks=n_blocks, warmup_blocks=warm,
                                   checkpoint=ckpt, progress=progress, forecast_error=forecast_error,
                                   forecast_seed=forecast_seed)
@@ -136,21 +168,23 @@ def run_controllers(controllers: dict[str, Controller], plant: Plant, weather, *
         sets[controller.name] = res.admissible  # the controller's own (rule-based: ranges only) or the default
         extra[controller.name] = {"projected": res.n_projected, "fallback": res.n_fallback,
                                   ADMISSIBLE_COLUMN: admissible_label(sets[controller.name])}
-        if not kept:
+        if not kept_run:
             res.trajectory.to_hdf5(path, attrs={"controller": controller.name, "weather": label,
                                                 "precision": res.precision, "kpis": json.dumps(kpis_as_dict(k)),
                                                 **plant.metadata(), "run": json.dumps(record)})
-        if not kept or not (out / f"{name}.png").exists():
+        if not kept_run or not (out / f"{name}.png").exists():
             plot_closed_loop(res.trajectory, out / f"{name}.png",
                              title=f"{controller.name} - {plant.name} - {label}")
-        if isinstance(controller, MpcController):  # its predictions beside the plant
+        if isinstance(controller, (MpcController, JitMpcController)):  # its predictions beside the plant
             d = prediction_diagnostics(res.trajectory, horizon=int(controller.horizon),
                                        rho=float(controller.config.rho))
-            if not kept or not (out / f"{name}_predictions.png").exists():
+            if not kept_run or not (out / f"{name}_predictions.png").exists():
                 plot_prediction_diagnostics(d, out / f"{name}_predictions.png",
                                             title=f"{controller.name} - {plant.name} - {label}")
             diagnostics[controller.name] = format_diagnostics(d)
         ckpt.unlink(missing_ok=True)
+    if ran:
+        batch_ckpt.unlink(missing_ok=True)
     first = calendar.to_datetime64(float(next(iter(results.values())).trajectory.start_s) - CONTROL_STEP_S,
                                    w.location.utc_offset_h)
     period = f"{label}, {calendar.days_text(days)} from {first} (local standard time)"

@@ -16,6 +16,7 @@ import numpy as np
 
 from jbc._limits import MPC_SETTINGS
 from jbc.control.mpc import MpcController
+from jbc.control.mpc_jit import JitMpcController
 from jbc.control.oracle import DEFAULT_TANK_WIDTH_K, DEFAULT_ZONE_WIDTH_K, oracle_for_run
 from jbc.models.files import load_model
 from jbc.signals import DISTURBANCES
@@ -55,8 +56,12 @@ def mpc_controller(model_path, *, backoff_k: float | None = None, support_min: f
                    qp_form: str = "auto", jacobian_lags: int | None | str = "auto",
                    reduced_order: int | None | str = "auto", power_bias_blocks: int | None = None,
                    forecast_error: str = "perfect", forecast_seed: int = 0,
-                   name: str | None = None) -> tuple[str, MpcController]:
+                   name: str | None = None, jitted: bool = False) -> tuple[str, MpcController]:
     """``(run label, controller)`` of the MPC with the model in ``model_path``.
+
+    ``jitted``: the same MPC as a pure JAX controller (`jbc.control.JitMpcController`, banded QPs
+    solved in JAX), which closed loops run inside ``lax.scan`` and batches under ``vmap``
+    (`run_controllers`' ``batch``); LSS-NL only (ENC-DEC's condensed QPs have no jittable solver).
 
     ``backoff_k``, ``max_iter``, ``curvature``, ``power_bias_blocks``: None takes the model family's
     `SETTINGS`.
@@ -95,22 +100,29 @@ def mpc_controller(model_path, *, backoff_k: float | None = None, support_min: f
     reduced_order = None if reduced_order == "auto" else reduced_order
     settings = SqpSettings(max_iter=chosen["max_iter"], curvature=chosen["curvature"], qp_form=qp_form,
                            jacobian_lags=jacobian_lags, reduced_order=reduced_order)
+    if jitted and (family != "LSS-NL" or qp_form != "banded"):
+        raise ValueError(f"mpc_controller: jitted: the jittable MPC solves banded QPs (LSS-NL); {model_path} is "
+                         f"{family} with {qp_form} QPs")
     return _controller(model, Path(model_path).stem, n_past, settings, backoff_k=backoff_k, support_min=support_min,
                        horizon=horizon, rho=rho, power_bias_blocks=power_bias_blocks, forecast_error=forecast_error,
-                       forecast_seed=forecast_seed, name=name)
+                       forecast_seed=forecast_seed, name=name, jitted=jitted)
 
 
 def _controller(model, stem: str, n_past: int, settings: SqpSettings, *, backoff_k: float, support_min: float,
                 horizon: int, rho: float, power_bias_blocks: int = 0, forecast_error: str = "perfect",
-                forecast_seed: int = 0, name: str | None = None) -> tuple[str, MpcController]:
+                forecast_seed: int = 0, name: str | None = None, jitted: bool = False) -> tuple[str, MpcController]:
     forecast_error_level(forecast_error)  # a known level, or ValueError
     config = MpcConfig(rho=float(rho), backoff_k=float(backoff_k), support_min=float(support_min))
     options = ([f"back-off {backoff_k:g} K"] * bool(backoff_k) + [f"support {support_min:g}"] * bool(support_min)
                + [f"p_th bias over {power_bias_blocks} blocks"] * bool(power_bias_blocks)
                + [f"{forecast_error} forecast errors, seed {forecast_seed}"] * (forecast_error != "perfect"))
     name = name or f"MPC {stem}" + (f" ({', '.join(options)})" if options else "")
-    controller = MpcController(model, horizon=horizon, n_past=n_past, config=config, settings=settings,
-                               power_bias_blocks=power_bias_blocks, name=name)
+    if jitted:
+        controller = JitMpcController(model, horizon=horizon, n_past=n_past, config=config, settings=settings,
+                                      power_bias_blocks=power_bias_blocks, label=name)
+    else:
+        controller = MpcController(model, horizon=horizon, n_past=n_past, config=config, settings=settings,
+                                   power_bias_blocks=power_bias_blocks, name=name)
     return _label(stem, backoff_k, support_min, power_bias_blocks, forecast_error, forecast_seed), controller
 
 

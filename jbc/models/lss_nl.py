@@ -28,6 +28,7 @@ one training size.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 
@@ -333,12 +334,38 @@ def fit_lss_nl(traj, *, order: int = 8, block_rows: int = 20, gamma: float = 0.1
                       ridge_mean=ridge_mean, memory=memory)
 
 
-def stack(models: list[LssNl]) -> LssNl:
-    """Models of one training size stacked on a leading axis (for `jax.vmap`)."""
+#: where `stack` puts a padded ridge's extra training points (standardised units): far enough that their
+#: kernel is 0 in float64 at any point the model meets (exp(-gamma 1e6) for gamma 0.1), so that they
+#: change neither a prediction (their coefficients are 0) nor the kernel density
+PAD_POINT = 1e3
+
+
+def stack(models: list[LssNl], *, pad: bool = False) -> LssNl:
+    """Models stacked on a leading axis (for `jax.vmap`).
+
+    Their ridges must hold training sets of one size, unless ``pad``: then the smaller ones get extra
+    points at `PAD_POINT` with coefficients 0, which leave every prediction, derivative and kernel
+    density as they were (the paper's instances have 750 to 4,000 points).
+    """
     shapes = {m.ridge.x_train.shape for m in models}
+    if len(shapes) != 1 and not pad:
+        raise ValueError(f"stack: models have ridge training sets of different sizes {sorted(shapes)}; "
+                         "pass pad=True to pad them to the largest")
     if len(shapes) != 1:
-        raise ValueError(f"stack: models have ridge training sets of different sizes {sorted(shapes)}")
+        size = max(s[0] for s in shapes)
+        models = [padded(m, size) for m in models]
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *models)
+
+
+def padded(model: LssNl, size: int) -> LssNl:
+    """``model`` with its ridge padded to ``size`` training points, as `stack` pads (the same predictions)."""
+    r = model.ridge
+    if size < r.x_train.shape[0]:
+        raise ValueError(f"padded: size: expected at least the ridge's {r.x_train.shape[0]} points, got {size}")
+    extra = size - r.x_train.shape[0]
+    x = jnp.concatenate([r.x_train, jnp.full((extra, r.x_train.shape[1]), PAD_POINT, r.x_train.dtype)])
+    c = jnp.concatenate([r.dual_coef, jnp.zeros((extra, r.dual_coef.shape[1]), r.dual_coef.dtype)])
+    return dataclasses.replace(model, ridge=dataclasses.replace(r, x_train=x, dual_coef=c))
 
 
 # ---------------------------------------------------------------------------

@@ -42,6 +42,8 @@ class JitSqpSolution(Struct):
       iterations: QPs judged (int32). objective: the merit at ``u_c``.
       merits: ``[max_iter]`` the merit after each QP (NaN past ``iterations``). radii: the radius of each.
       qp_iterations: ``[max_iter]`` interior-point iterations per QP (its re-solve's where there was one).
+      y: predicted zone temperatures ``[H, 8]`` degC at ``u_c``. z: predicted ``p_th`` ``[H, 1]`` kW.
+      p_grid: predicted grid exchange ``[H]`` kW (as `jbc.solvers.sqp.SqpSolution`'s).
     """
 
     u_c: jax.Array
@@ -51,6 +53,9 @@ class JitSqpSolution(Struct):
     merits: jax.Array
     radii: jax.Array
     qp_iterations: jax.Array
+    y: jax.Array
+    z: jax.Array
+    p_grid: jax.Array
 
 
 def banded_ocp(lin, x_bar, u_bar, curvature, *, p_other, p_pv, rho, band, radius, scale, tank_margin,
@@ -203,19 +208,22 @@ def solve_jit(problem: MpcProblem, u0: jax.Array, settings: SqpSettings = SqpSet
                           scale=scale, tank_margin=tank, support=support)
 
     def body(c):
-        k = c["k"]
-        sol = solve_ocp_qp(qp_at(c["u"], c["ro"].x, c["lin"], c["B"], c["radius"]), ipm)
-        # infeasible within the trust region: the QP without it decides (module docstring of jbc.solvers.sqp)
-        boxed = sol.status == Status.PRIMAL_INFEASIBLE
-        sol = jax.lax.cond(boxed, lambda: solve_ocp_qp(qp_at(c["u"], c["ro"].x, c["lin"], c["B"], jnp.inf), ipm),
-                           lambda: sol)
-        radius_used = jnp.where(boxed, jnp.inf, c["radius"])
+        # one QP per pass, so that under vmap a pass costs one QP per instance: a QP infeasible within its
+        # trust region is re-solved without it (module docstring of jbc.solvers.sqp) in a pass of its own,
+        # which keeps the iterate and the count
+        radius_used = jnp.where(c["retry"], jnp.inf, c["radius"])
+        sol = solve_ocp_qp(qp_at(c["u"], c["ro"].x, c["lin"], c["B"], radius_used), ipm)
+        retry = (sol.status == Status.PRIMAL_INFEASIBLE) & ~c["retry"]
+        return jax.lax.cond(retry, lambda: {**c, "retry": jnp.asarray(True)}, lambda: iterate(c, sol, radius_used))
+
+    def iterate(c, sol, radius_used):
+        k, merit = c["k"], c["ev"].objective
         failed = ~((sol.status == Status.OK) | (sol.status == Status.ALMOST_SOLVED))  # as the host SQP judges QPs
-        predicted = c["merit"] - _model_value(sol, c["ro"].x, c["u"], c["B"], rho, rho_r, scale)
-        converged = predicted <= settings.tol_abs + settings.tol_rel * jnp.abs(c["merit"])
+        predicted = merit - _model_value(sol, c["ro"].x, c["u"], c["B"], rho, rho_r, scale)
+        converged = predicted <= settings.tol_abs + settings.tol_rel * jnp.abs(merit)
         u_new = cfg.admissible.project(sol.w[:, :N_U])[0]
         ro_new, ev_new = evaluate(u_new)
-        ratio = (c["merit"] - ev_new.objective) / predicted
+        ratio = (merit - ev_new.objective) / predicted
         accept = (ratio >= settings.eta) & ~failed & ~converged
         step = jnp.max(jnp.abs(u_new - c["u"]))
 
@@ -229,22 +237,23 @@ def solve_jit(problem: MpcProblem, u0: jax.Array, settings: SqpSettings = SqpSet
                 B_new = _bfgs_update(c["B"], step_v, dgrad)
             else:
                 B_new = curvature_at(ro_new, u_new, w)
-            return u_new, ro_new, lin_new, B_new, ev_new.objective
+            return u_new, ro_new, lin_new, B_new, ev_new
 
-        u_, ro_, lin_, B_, merit_ = jax.lax.cond(accept, accepted,
-                                                 lambda: (c["u"], c["ro"], c["lin"], c["B"], c["merit"]))
+        u_, ro_, lin_, B_, ev_ = jax.lax.cond(accept, accepted, lambda: (c["u"], c["ro"], c["lin"], c["B"], c["ev"]))
         radius = next_radius(c["radius"], ratio, step, settings)
         small = radius < settings.radius_min
         status = jnp.where(failed, jnp.where(k > 0, Status.NUMERICAL_ERROR, sol.status),
                            jnp.where(converged | small, Status.OK, Status.MAX_ITERATIONS)).astype(jnp.int32)
         done = failed | converged | small
-        return dict(u=u_, ro=ro_, lin=lin_, B=B_, merit=merit_, radius=radius, k=k + 1, status=status, done=done,
-                    merits=c["merits"].at[k].set(merit_), radii=c["radii"].at[k].set(radius_used),
-                    qp_iterations=c["qp_iterations"].at[k].set(sol.iterations))
+        return dict(u=u_, ro=ro_, lin=lin_, B=B_, ev=ev_, radius=radius, k=k + 1, status=status, done=done,
+                    retry=jnp.asarray(False), merits=c["merits"].at[k].set(ev_.objective),
+                    radii=c["radii"].at[k].set(radius_used), qp_iterations=c["qp_iterations"].at[k].set(sol.iterations))
 
-    carry = dict(u=u, ro=ro, lin=lin, B=B, merit=ev.objective, radius=jnp.asarray(settings.radius, u.dtype),
+    carry = dict(u=u, ro=ro, lin=lin, B=B, ev=ev, radius=jnp.asarray(settings.radius, u.dtype),
                  k=jnp.asarray(0, jnp.int32), status=jnp.asarray(Status.MAX_ITERATIONS, jnp.int32),
-                 done=jnp.asarray(False), merits=nan, radii=nan, qp_iterations=jnp.zeros(K, jnp.int32))
+                 done=jnp.asarray(False), retry=jnp.asarray(False), merits=nan, radii=nan,
+                 qp_iterations=jnp.zeros(K, jnp.int32))
     c = jax.lax.while_loop(lambda c: ~c["done"] & (c["k"] < K), body, carry)
-    return JitSqpSolution(u_c=c["u"], status=c["status"], iterations=c["k"], objective=c["merit"],
-                          merits=c["merits"], radii=c["radii"], qp_iterations=c["qp_iterations"])
+    return JitSqpSolution(u_c=c["u"], status=c["status"], iterations=c["k"], objective=c["ev"].objective,
+                          merits=c["merits"], radii=c["radii"], qp_iterations=c["qp_iterations"], y=c["ev"].y,
+                          z=c["ev"].z, p_grid=c["ev"].p_grid)

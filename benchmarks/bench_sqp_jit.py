@@ -3,7 +3,8 @@
     python benchmarks/bench_sqp_jit.py [--model PATH] [--batch 1 4 16] [--repeats 3]
 
 The problems: `problem_after_rule_based` at consecutive days from ``"02-10"`` (synthetic Barcelona
-weather seed 1, H = 96), one per instance of a batch: other states and other forecasts, one model.
+weather seed 1, H = 96), one per instance of a batch (16 days, repeated in larger batches): other states
+and other forecasts, one model.
 Each step is a cold SQP solve (BFGS, the paper's 12 QPs) from `default_controls`. For each batch
 size: `jax.jit(jax.vmap(solve_jit))` on the stacked problems (median of ``--repeats`` after a
 compiling call, whose time is reported apart) against `jbc.solvers.sqp.solve` with Clarabel called
@@ -41,7 +42,8 @@ def main(argv=None):
     model, model_text = bench_model(args.model)
     weather = synthetic_weather("barcelona", seed=1, years=1)
     top = max(args.batch)
-    problems = [problem_after_rule_based(model, weather, start=f"02-{10 + i:02d}") for i in range(top)]
+    days = [problem_after_rule_based(model, weather, start=f"02-{10 + i:02d}") for i in range(min(top, 16))]
+    problems = [days[i % len(days)] for i in range(top)]  # past 16 instances the days repeat
     settings = SqpSettings()
     u0 = default_controls(96)
     batched = jax.jit(jax.vmap(functools.partial(solve_jit, settings=settings)))

@@ -33,15 +33,27 @@ def instance_sharding(devices=None) -> NamedSharding:
     return NamedSharding(Mesh(np.array(devices), (AXIS,)), PartitionSpec(AXIS))
 
 
-def shard_instances(tree, devices=None):
+def shard_instances(tree, devices=None, *, axes=None):
     """``tree`` (every leaf with the same leading instance axis) placed with that axis split over ``devices``.
+
+    ``axes``: a tree like ``tree`` of 0 (the leaf has the instance axis) and ``None`` (the leaf is shared
+    by every instance and copied to each device), as `jax.vmap`'s ``in_axes``; default: all 0.
 
     Raises:
       ValueError: leaves disagree on the leading axis, or it is not a multiple of the device count.
     """
     sharding = instance_sharding(devices)
     n_dev = sharding.mesh.size
-    leaves = jax.tree_util.tree_leaves(tree)
+    placement, leaves = sharding, jax.tree_util.tree_leaves(tree)
+    if axes is not None:
+        copied = NamedSharding(sharding.mesh, PartitionSpec())
+        is_none = lambda x: x is None  # noqa: E731 - a None in ``axes`` is a leaf, as in vmap's in_axes
+        placement = jax.tree_util.tree_map(lambda ax, _: copied if ax is None else sharding, axes, tree,
+                                           is_leaf=is_none)
+        treedef = jax.tree_util.tree_structure(axes, is_leaf=is_none)
+        subtrees = treedef.flatten_up_to(tree)
+        leaves = [x for ax, sub in zip(jax.tree_util.tree_leaves(axes, is_leaf=is_none), subtrees, strict=True)
+                  if ax is not None for x in jax.tree_util.tree_leaves(sub)]
     sizes = {np.shape(x)[0] if np.ndim(x) else None for x in leaves}
     if len(sizes) != 1 or None in sizes:
         raise ValueError(f"shard_instances: expected every leaf with one leading instance axis, got leading sizes "
@@ -50,4 +62,4 @@ def shard_instances(tree, devices=None):
     if n % n_dev:
         raise ValueError(f"shard_instances: {n} instances do not split over {n_dev} devices; expected a multiple "
                          f"of {n_dev}")
-    return jax.device_put(tree, sharding)
+    return jax.device_put(tree, placement)

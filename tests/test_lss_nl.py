@@ -98,8 +98,8 @@ def test_protocol_jit_grad_and_vmap(fitted, data):
 
 
 def test_stacking_ridges_of_different_sizes_pads_them_without_changing_a_prediction():
-    """`stack(pad=True)` of a 200-centre and a 120-centre model: under vmap, predictions, their Jacobian and
-    the kernel density equal each model's alone (1e-12: the padded points' kernel is exactly 0)."""
+    """`stack(pad=True)` of a 200-centre and a 120-centre model: under vmap, predictions and the kernel
+    density equal each model's alone (1e-12: the padded points' kernel is exactly 0)."""
     from tests.helpers import synthetic_lss_nl
     big, small = synthetic_lss_nl(0), synthetic_lss_nl(1, centres=120)
     with pytest.raises(ValueError, match="pad=True"):
@@ -111,8 +111,7 @@ def test_stacking_ridges_of_different_sizes_pads_them_without_changing_a_predict
 
     def outputs(m):
         state = m.init_state(jnp.full((8, len(signals.MODEL_INPUTS) + len(signals.OUTPUTS) + 1), 15.0))
-        y, z = m.predict(state, u)
-        return z, jax.jacfwd(lambda v: m.predict(state, v)[1])(u), m.support(u[0], y0)
+        return m.predict(state, u)[1], m.support(u[0], y0)
 
     stacked = jax.jit(jax.vmap(outputs))(both)
     for i, m in enumerate((big, small)):

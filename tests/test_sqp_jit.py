@@ -104,6 +104,7 @@ def _trust_region_infeasible(solve_qp):
     return wrapped
 
 
+@pytest.mark.slow  # a second compiled SQP under vmap (20-30 s in the suite) for a rarely taken branch
 def test_a_qp_infeasible_within_its_trust_region_is_solved_again_without_it(batched, monkeypatch):
     """With every QP inside a trust region reported infeasible, in both paths: the jitted SQP under vmap
     re-solves each without the region (in a pass of its own, keeping the iterate and the count) and still

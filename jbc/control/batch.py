@@ -11,7 +11,9 @@ one HDF5 checkpoint, which a run started again with the same arguments resumes f
 shows the blocks done and each instance's running P and C.
 
 With several devices, the stacked controllers and the carry are split over them along the batch axis
-(`jbc.sharding.shard_instances`); the batch must then be a multiple of the device count.
+(`jbc.sharding.shard_instances`) when the batch is a multiple of their count; on a CPU,
+``XLA_FLAGS=--xla_force_host_platform_device_count=N`` makes N devices of its cores, so that a batch uses
+them all (measured: 2.0x the throughput of one device's batch on 2 cores, BENCHMARKS.md).
 
 Inside the scan nothing times a step: each instance's ``solve_time_s`` records the chunk's wall time
 per block (the batch's, for all its instances together).
@@ -102,13 +104,15 @@ def _run_batch_chunk(stacked, plant, episode, carry, b0, *, admissible, n, axes)
 
 def run_closed_loops(controllers, plant: Plant, weather, *, start, n_blocks: int, warmup_blocks: int = 0,
                      admissible: AdmissibleSet | None = None, u_warmup=None, checkpoint: str | Path | None = None,
-                     checkpoint_every: int = 96, progress: bool = False) -> list[ClosedLoopResult]:
+                     checkpoint_every: int = 96, progress: bool = False, devices=None) -> list[ClosedLoopResult]:
     """Run every controller of ``controllers`` on ``plant`` over the same period, as one program.
 
     Args:
       controllers: jittable controllers of one structure (module docstring), e.g. `JitMpcController`
         over the instances of one model family.
       plant: a jittable plant (`jbc.sims.plant.JaxPlant`); the others as `run_closed_loop`'s.
+      devices: where the batch runs, split along its axis (default: all of `jax.devices`); one device, or a
+        batch that is not a multiple of their count, runs on the default device.
 
     Returns:
       One `ClosedLoopResult` per controller, in order.
@@ -140,8 +144,9 @@ def run_closed_loops(controllers, plant: Plant, weather, *, start, n_blocks: int
         episode = plant.reset(weather, t_run, total, horizon=int(controllers[0].horizon), u_warmup=u_warmup)
         axes = carry_axes(initial_carry(controllers[0], episode))
         carry = jax.vmap(lambda c: initial_carry(c, episode), out_axes=axes)(stacked)
-        if jax.device_count() > 1 and count % jax.device_count() == 0:
-            stacked, carry = shard_instances(stacked), shard_instances(carry)
+        devices = list(jax.devices() if devices is None else devices)
+        if len(devices) > 1 and count % len(devices) == 0:
+            stacked, carry = shard_instances(stacked, devices), shard_instances(carry, devices, axes=axes)
         b, values_rows, info_rows, reasons = 0, [], [], [{} for _ in controllers]
         ckpt = Path(checkpoint) if checkpoint is not None else None
         if ckpt is not None:

@@ -9,9 +9,9 @@ run one after another by `jbc.control.run_closed_loop`, in the same run. Both ob
 (their past); the time compared is that of the ``--blocks`` planning blocks after it: the batch's chunk
 wall time (recorded per block) against the sum of the host steps' recorded times. The batch's first
 chunks observe and compile (reported apart). The host loop runs once per distinct model file (its
-per-step time stands for every instance of that file). Also printed: the largest difference of the applied controls and the
-grid exchange between each instance and its host run over those blocks (the QP solvers differ, so the
-closed loops part at their tolerance).
+per-step time stands for every instance of that file). Also printed: the largest difference of the
+applied controls and the grid exchange between each instance and its host run over those blocks (the
+QP solvers differ, so the closed loops part at their tolerance).
 """
 
 from __future__ import annotations
@@ -50,8 +50,8 @@ def main(argv=None):
     print(f"{datetime.date.today()}, {platform.machine()}, Python {platform.python_version()}, jax {jax.__version__}, "
           f"{jax.device_count()} {jax.default_backend()} device(s), float64; models: {', '.join(args.models)}; "
           f"{args.blocks} planning blocks after 96 observed\n")
-    print("| instances | batched: s per block | steps/s | observing 96 blocks and compiling (s) | host one by one: s per "
-          "step (median) | steps/s | batched / host throughput | max control / P difference |")
+    print("| instances | batched: s per block | steps/s | observing 96 blocks and compiling (s) | "
+          "host one by one: s per step (median) | steps/s | batched / host throughput | max control / P difference |")
     print("|---|---|---|---|---|---|---|---|")
     host_runs = {}
     for size in args.batch:

@@ -64,7 +64,8 @@ from jbc.pytree import Struct
 from jbc.solvers.mpc_problem import MpcConfig, MpcProblem
 from jbc.solvers.sqp import SqpSettings, default_backend, default_controls, solve
 
-__all__ = ["SOLVER_FAILURES", "MpcController", "MpcState", "PowerBias", "initial_state", "observe_block", "step_problem"]
+__all__ = ["SOLVER_FAILURES", "MpcController", "MpcState", "PowerBias", "initial_state", "observe_block",
+           "step_problem"]
 
 #: What `jbc.solvers.sqp.solve` may raise as a solver outcome: numerical failures of its host-side
 #: arithmetic and linear algebra. The QP backends return their solvers' own failures (Clarabel's

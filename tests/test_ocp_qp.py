@@ -125,7 +125,7 @@ def test_an_infeasible_problem_has_a_certificate_as_clarabel_finds():
 
 
 def test_vmap_is_a_loop_and_jit_the_eager_result():
-    problems = [random_ocp(seed, H=4) for seed in range(3)]
+    problems = [random_ocp(seed) for seed in range(3)]  # the shapes of the tests above: _solve is compiled
     stack = jax.tree_util.tree_map(lambda *a: jnp.stack([jnp.asarray(v) for v in a]), *problems)
     out = jax.jit(jax.vmap(solve_ocp_qp))(stack)
     for i, o in enumerate(problems):

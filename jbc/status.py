@@ -12,7 +12,7 @@ import enum
 
 import numpy as np
 
-__all__ = ["Status"]
+__all__ = ["USABLE", "Status"]
 
 
 class Status(enum.IntEnum):
@@ -44,10 +44,14 @@ class Status(enum.IntEnum):
     @property
     def ok(self) -> bool:
         """Whether a solution is usable as it stands (`OK`, `ALMOST_SOLVED`, `MAX_ITERATIONS`)."""
-        return self in (Status.OK, Status.ALMOST_SOLVED, Status.MAX_ITERATIONS)
+        return self in USABLE
 
     @classmethod
     def describe(cls, codes) -> dict[str, int]:
         """How often each status occurs in ``codes`` (an array of recorded codes): ``{name: count}``."""
         c = np.asarray(codes).astype(int).ravel()
         return {s.name: int(np.sum(c == s)) for s in cls}
+
+
+#: The outcomes whose solution is usable as it stands (`Status.ok`), for tests on recorded codes.
+USABLE = (Status.OK, Status.ALMOST_SOLVED, Status.MAX_ITERATIONS)

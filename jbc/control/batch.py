@@ -24,7 +24,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
-import warnings
 from pathlib import Path
 
 import jax
@@ -36,8 +35,9 @@ from jbc._validation import check_int
 from jbc.constraints import AdmissibleSet
 from jbc.control.protocol import INFO_CHANNELS, Status
 from jbc.control.runner import (ClosedLoopResult, RunningKpis, _check_finite_chunk, _load_checkpoint, _note_reason,
-                                _result, _save_checkpoint, initial_carry, rollout, run_period, unlabelled)
-from jbc.models.lss_nl import LssNl, padded
+                                _result, _save_checkpoint, initial_carry, rollout, run_period, unlabelled,
+                                warn_outcomes)
+from jbc.models.lss_nl import LssNl, padded_to_one_size
 from jbc.pytree import digest
 from jbc.sharding import shard_instances
 from jbc.sims.interface import CONTROL_STEP_S, Plant
@@ -50,7 +50,7 @@ _STATUS = INFO_CHANNELS.index("status")
 def stack_controllers(controllers):
     """The controllers' pytrees stacked on a leading axis (one structure: same class, same static settings;
     a ``label`` field, a name, may differ and is dropped). LSS-NL predictors whose ridges hold training sets
-    of different sizes are padded to the largest (`jbc.models.lss_nl.padded`: the same predictions)."""
+    of different sizes are padded to the largest (`jbc.models.lss_nl.padded_to_one_size`: the same predictions)."""
     controllers = list(controllers)
     if not controllers:
         raise ValueError("run_closed_loops: controllers: expected at least one controller")
@@ -61,8 +61,7 @@ def stack_controllers(controllers):
     controllers = [unlabelled(c) for c in controllers]
     predictors = [getattr(c, "predictor", None) for c in controllers]
     if all(isinstance(p, LssNl) for p in predictors):  # LSS-NL ridges of different sizes: padded, exactly
-        size = max(p.ridge.x_train.shape[0] for p in predictors)
-        controllers = [dataclasses.replace(c, predictor=padded(p, size)) for c, p in zip(controllers, predictors)]
+        controllers = [dataclasses.replace(c, predictor=p) for c, p in zip(controllers, padded_to_one_size(predictors))]
     defs = [jax.tree_util.tree_structure(c) for c in controllers]
     for i, d in enumerate(defs):
         if d != defs[0]:
@@ -199,10 +198,5 @@ def run_closed_loops(controllers, plant: Plant, weather, *, start, n_blocks: int
         pstate, cstate = _per_instance(carry[:2], axes[:2], j)
         results.append(_result(values[rec, j], info[rec, j], t_start + CONTROL_STEP_S, episode.utc_offset_h,
                                plant.recorded_channels, pstate, cstate, wall, admissible, reasons[j]))
-        status = info[:, j, _STATUS]
-        n_error, n_fallback = int(np.sum(status == Status.ERROR)), int(np.sum(status[rec] == Status.FALLBACK))
-        if n_error or n_fallback:
-            warnings.warn(f"run_closed_loops: {name}: {n_error} of {total} blocks recorded Status.ERROR, "
-                          f"{n_fallback} of {n_blocks} recorded blocks fell back (Status.FALLBACK)",
-                          RuntimeWarning, stacklevel=2)
+        warn_outcomes("run_closed_loops", name, info[:, j, _STATUS], reasons[j], warmup_blocks)
     return results

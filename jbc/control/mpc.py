@@ -64,8 +64,8 @@ from jbc.pytree import Struct
 from jbc.solvers.mpc_problem import MpcConfig, MpcProblem
 from jbc.solvers.sqp import SqpSettings, default_backend, default_controls, solve
 
-__all__ = ["SOLVER_FAILURES", "MpcController", "MpcState", "PowerBias", "initial_state", "observe_block",
-           "step_problem"]
+__all__ = ["SOLVER_FAILURES", "MpcController", "MpcState", "PowerBias", "check_mpc_arguments", "initial_state",
+           "observe_block", "step_problem"]
 
 #: What `jbc.solvers.sqp.solve` may raise as a solver outcome: numerical failures of its host-side
 #: arithmetic and linear algebra. The QP backends return their solvers' own failures (Clarabel's
@@ -130,6 +130,21 @@ def _block_support(predictor, u, y):
     return predictor.support(u, y)
 
 
+def check_mpc_arguments(who: str, predictor, config, settings) -> None:
+    """Raise ``ValueError`` (from ``who``) unless float64 is on and the predictor, the `MpcConfig` and the
+    `SqpSettings` are what an MPC controller needs (`MpcController`, `jbc.control.mpc_jit.JitMpcController`)."""
+    if not jax.config.jax_enable_x64:
+        raise ValueError(f"{who}: the SQP needs float64; enable it with "
+                         "jax.config.update('jax_enable_x64', True) in your entry point")
+    if not isinstance(predictor, RecurrentPredictor):
+        raise ValueError(f"{who}: predictor: expected a recurrent predictor (init_state, predict and "
+                         f"step; jbc.models.protocol.RecurrentPredictor), got {type(predictor).__name__}")
+    if not isinstance(config, MpcConfig):
+        raise ValueError(f"{who}: config: expected an MpcConfig, got {type(config).__name__}")
+    if not isinstance(settings, SqpSettings):
+        raise ValueError(f"{who}: settings: expected an SqpSettings, got {type(settings).__name__}")
+
+
 def observe_block(state: MpcState, observation: Observation, power_bias_blocks: int):
     """The MPC's bookkeeping of one observation (pure JAX): ``(past, observed, n_seen, n_missing, shifted
     plan, p_th bias)``, as `MpcState`'s fields after the block and the previous plan shifted by one block."""
@@ -182,20 +197,11 @@ class MpcController:
     def __init__(self, predictor, *, horizon: int = 96, config: MpcConfig = MpcConfig(),
                  settings: SqpSettings = SqpSettings(), n_past: int = 96, fallback: RuleBased | None = None,
                  power_bias_blocks: int = 0, name: str | None = None):
-        if not jax.config.jax_enable_x64:
-            raise ValueError("MpcController: the SQP needs float64; enable it with "
-                             "jax.config.update('jax_enable_x64', True) in your entry point")
-        if not isinstance(predictor, RecurrentPredictor):
-            raise ValueError(f"MpcController: predictor: expected a recurrent predictor (init_state, predict and "
-                             f"step; jbc.models.protocol.RecurrentPredictor), got {type(predictor).__name__}")
+        check_mpc_arguments("MpcController", predictor, config, settings)
         for field, value, low in (("horizon", horizon, 1), ("n_past", n_past, 1),
                                   ("power_bias_blocks", power_bias_blocks, 0)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise ValueError(f"MpcController: {field}: expected an int >= {low}, got {value!r}")
-        if not isinstance(config, MpcConfig):
-            raise ValueError(f"MpcController: config: expected an MpcConfig, got {type(config).__name__}")
-        if not isinstance(settings, SqpSettings):
-            raise ValueError(f"MpcController: settings: expected an SqpSettings, got {type(settings).__name__}")
         self.predictor = predictor
         #: the predictor reads the plant's state from each observation (the oracle) instead of estimating it
         self.observes_plant = callable(getattr(predictor, "observe", None))

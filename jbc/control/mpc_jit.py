@@ -23,19 +23,18 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jbc.control.mpc import MpcState, initial_state, observe_block, step_problem
+from jbc.control.mpc import MpcState, check_mpc_arguments, initial_state, observe_block, step_problem
 from jbc.control.protocol import Forecast, Observation, Status, StepInfo
 from jbc.control.rule_based import RuleBased, rule_based
-from jbc.models.protocol import RecurrentPredictor, SupportedPredictor
+from jbc.models.protocol import SupportedPredictor
 from jbc.pytree import Struct, static_field
 from jbc.solvers.mpc_problem import MpcConfig
 from jbc.solvers.ocp_qp import IpmSettings
 from jbc.solvers.sqp import SqpSettings, default_controls
 from jbc.solvers.sqp_jit import solve_jit
+from jbc.status import USABLE
 
 __all__ = ["JitMpcController"]
-
-_USABLE = (Status.OK, Status.ALMOST_SOLVED, Status.MAX_ITERATIONS)  # `Status.ok`, as MpcController judges plans
 
 
 class JitMpcController(Struct):
@@ -66,20 +65,13 @@ class JitMpcController(Struct):
     jittable = True
 
     def __check_init__(self) -> None:
-        if not jax.config.jax_enable_x64:
-            raise ValueError("JitMpcController: the SQP needs float64; enable it with "
-                             "jax.config.update('jax_enable_x64', True) in your entry point")
-        if not isinstance(self.predictor, RecurrentPredictor):
-            raise ValueError(f"JitMpcController: predictor: expected a recurrent predictor (init_state, predict "
-                             f"and step; jbc.models.protocol.RecurrentPredictor), got {type(self.predictor).__name__}")
+        check_mpc_arguments("JitMpcController", self.predictor, self.config, self.settings)
         for name in ("horizon", "n_past", "power_bias_blocks"):
             value, low = getattr(self, name), 0 if name == "power_bias_blocks" else 1
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"JitMpcController: {name}: expected an int >= {low}, got {value!r}")
-        for name, kind in (("config", MpcConfig), ("settings", SqpSettings), ("ipm", IpmSettings)):
-            if not isinstance(getattr(self, name), kind):
-                raise ValueError(f"JitMpcController: {name}: expected a {kind.__name__}, got "
-                                 f"{type(getattr(self, name)).__name__}")
+        if not isinstance(self.ipm, IpmSettings):
+            raise ValueError(f"JitMpcController: ipm: expected an IpmSettings, got {type(self.ipm).__name__}")
         if self.settings.qp_form != "banded":
             raise ValueError(f"JitMpcController: settings.qp_form: expected 'banded' (the jitted SQP's QPs), got "
                              f"{self.settings.qp_form!r}")
@@ -126,7 +118,7 @@ class JitMpcController(Struct):
         problem = step_problem(self.predictor, x0, forecast, self.config, b)
         u0 = jnp.where(state.has_plan, shifted, jnp.asarray(default_controls(self.horizon), shifted.dtype))
         sol = solve_jit(problem, u0, self.settings, self.ipm)
-        ok = finite & jnp.isin(sol.status, jnp.asarray(_USABLE))
+        ok = finite & jnp.isin(sol.status, jnp.asarray(USABLE))
         plan = jnp.asarray(sol.u_c, state.plan.dtype)
         z0 = sol.z[0, 0]
         if isinstance(self.predictor, SupportedPredictor):

@@ -433,20 +433,26 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
     rec = slice(warmup_blocks, total)
     result = _result(np.asarray(values_rows)[rec], np.asarray(info_rows)[rec], t_start + CONTROL_STEP_S,
                      episode.utc_offset_h, plant.recorded_channels, carry[0], carry[1], wall, admissible, reasons)
-    # errors count over the whole run (a broken controller shows in its warm-up too); fallbacks over the
-    # recorded blocks (an MPC falls back by design while its warm-up fills its past)
-    status = np.asarray(info_rows)[:, _STATUS]
-    name = getattr(controller, "name", type(controller).__name__)
-    n_error, n_fallback = int(np.sum(status == Status.ERROR)), int(np.sum(status[rec] == Status.FALLBACK))
-    if n_error:
-        warnings.warn(f"run_closed_loop: {name}: {n_error} of {total} blocks recorded Status.ERROR "
-                      f"({Status.ERROR.message}); {_first_reason(reasons, Status.ERROR, warmup_blocks)}",
-                      RuntimeWarning, stacklevel=2)
-    if n_fallback:
-        warnings.warn(f"run_closed_loop: {name}: {n_fallback} of {n_blocks} recorded blocks fell back "
-                      f"(Status.FALLBACK: {Status.FALLBACK.message}); "
-                      f"{_first_reason(reasons, Status.FALLBACK, warmup_blocks)}", RuntimeWarning, stacklevel=2)
+    warn_outcomes("run_closed_loop", getattr(controller, "name", type(controller).__name__),
+                  np.asarray(info_rows)[:, _STATUS], reasons, warmup_blocks)
     return result
+
+
+def warn_outcomes(who: str, name: str, status, reasons: dict, warmup_blocks: int) -> None:
+    """The end-of-run warnings of a closed loop whose blocks recorded ``status`` (the warm-up's included):
+    errors count over the whole run (a broken controller shows in its warm-up too), fallbacks over the
+    recorded blocks (an MPC falls back by design while its warm-up fills its past); each with its first
+    reason (``reasons``, `ClosedLoopResult.reasons`)."""
+    total, n_blocks = len(status), len(status) - warmup_blocks
+    n_error, n_fallback = int(np.sum(status == Status.ERROR)), int(np.sum(status[warmup_blocks:] == Status.FALLBACK))
+    if n_error:
+        warnings.warn(f"{who}: {name}: {n_error} of {total} blocks recorded Status.ERROR "
+                      f"({Status.ERROR.message}); {_first_reason(reasons, Status.ERROR, warmup_blocks)}",
+                      RuntimeWarning, stacklevel=3)
+    if n_fallback:
+        warnings.warn(f"{who}: {name}: {n_fallback} of {n_blocks} recorded blocks fell back "
+                      f"(Status.FALLBACK: {Status.FALLBACK.message}); "
+                      f"{_first_reason(reasons, Status.FALLBACK, warmup_blocks)}", RuntimeWarning, stacklevel=3)
 
 
 _STATUS, _SOLVER_STATUS = INFO_CHANNELS.index("status"), INFO_CHANNELS.index("solver_status")

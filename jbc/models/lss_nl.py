@@ -351,10 +351,13 @@ def stack(models: list[LssNl], *, pad: bool = False) -> LssNl:
     if len(shapes) != 1 and not pad:
         raise ValueError(f"stack: models have ridge training sets of different sizes {sorted(shapes)}; "
                          "pass pad=True to pad them to the largest")
-    if len(shapes) != 1:
-        size = max(s[0] for s in shapes)
-        models = [padded(m, size) for m in models]
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *models)
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *padded_to_one_size(models))
+
+
+def padded_to_one_size(models: list[LssNl]) -> list[LssNl]:
+    """``models``, those whose ridges hold fewer training points than the largest `padded` to its size."""
+    size = max(m.ridge.x_train.shape[0] for m in models)
+    return [m if m.ridge.x_train.shape[0] == size else padded(m, size) for m in models]
 
 
 def padded(model: LssNl, size: int) -> LssNl:

@@ -5,10 +5,16 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import jax
-import pytest
+# XLA's compilation is most of the suite's time, and the suite's programs are small and short-running: LLVM's
+# optimisation passes cost more than they save there (measured: the whole suite 7 min 46 s at level 0 against
+# 11 min 7 s at XLA's default, on 2 cores). Set before JAX starts its backend; a level given in XLA_FLAGS wins.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
 
-from jbc import data
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+from jbc import data  # noqa: E402
 
 # Identification, SQP and solar geometry need float64; entry points turn it on.
 jax.config.update("jax_enable_x64", True)

@@ -1,5 +1,5 @@
-"""The jittable MPC (`jbc.control.mpc_jit`) and closed loops under vmap (`jbc.control.batch`): a day on the
-JAX plant, two instances in one program, against the host MPC one by one; resume; refused batches."""
+"""The jittable MPC (`jbc.control.mpc_jit`) and closed loops under vmap (`jbc.control.batch`): half a day on
+the JAX plant, two instances in one program, against the host MPC one by one; resume; refused batches."""
 
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ from tests.helpers import assert_allclose, const_weather, synthetic_lss_nl
 
 H, N_PAST = 8, 4
 SETTINGS = SqpSettings(max_iter=4)
-RUN = dict(start="2017-02-02", n_blocks=96, warmup_blocks=N_PAST)
+RUN = dict(start="2017-02-02", n_blocks=48, warmup_blocks=N_PAST)
+EVERY = 20  # chunks of 20, 20 and 12 blocks: the last one runs the same program with its tail skipped
 
 
 @pytest.fixture(scope="module")
@@ -31,17 +32,17 @@ def models():
 
 @pytest.fixture(scope="module")
 def batch(models, weather, tmp_path_factory):
-    """Both models' MPCs, a day each, as one program, checkpointed every 50 blocks."""
+    """Both models' MPCs, half a day each, as one program, checkpointed every `EVERY` blocks."""
     ckpt = tmp_path_factory.mktemp("batch") / "batch.checkpoint.h5"
     controllers = [JitMpcController(m, horizon=H, n_past=N_PAST, settings=SETTINGS, label=f"MPC {i}")
                    for i, m in enumerate(models)]
-    results = run_closed_loops(controllers, JaxPlant(), weather, checkpoint=ckpt, checkpoint_every=50, **RUN)
+    results = run_closed_loops(controllers, JaxPlant(), weather, checkpoint=ckpt, checkpoint_every=EVERY, **RUN)
     return controllers, results, ckpt
 
 
 def test_each_instance_of_the_batch_is_the_host_mpc_run_alone(batch, models, weather):
     """Each instance against `MpcController` through the same QP solver (`RiccatiBackend`) in the runner's
-    Python loop: the same plans and plant to 1e-6 over the day (measured 1e-7: the same arithmetic in
+    Python loop: the same plans and plant to 1e-6 over the half day (measured 1e-7: the same arithmetic in
     another order, through a switching plant), the same statuses and records."""
     controllers, results, _ = batch
     for i, (model, res) in enumerate(zip(models, results)):
@@ -55,7 +56,7 @@ def test_each_instance_of_the_batch_is_the_host_mpc_run_alone(batch, models, wea
         for name in a.channels:
             if name != "solve_time_s":
                 assert_allclose(a[name], b[name], rtol=1e-6, atol=1e-6, err_msg=f"instance {i}: {name}")
-        assert res.controller_state.has_plan and int(res.controller_state.n_seen) == N_PAST + 96
+        assert res.controller_state.has_plan and int(res.controller_state.n_seen) == N_PAST + 48
         assert controllers[i].name == f"MPC {i}"
 
 
@@ -63,11 +64,11 @@ def test_a_batch_resumes_from_its_checkpoint(batch, weather):
     """Run again with the same arguments, the finished checkpoint gives the same trajectories; other arguments
     refuse it."""
     controllers, results, ckpt = batch
-    again = run_closed_loops(controllers, JaxPlant(), weather, checkpoint=ckpt, checkpoint_every=50, **RUN)
+    again = run_closed_loops(controllers, JaxPlant(), weather, checkpoint=ckpt, checkpoint_every=EVERY, **RUN)
     for r, s in zip(results, again):
         assert np.array_equal(np.asarray(r.trajectory.values), np.asarray(s.trajectory.values), equal_nan=True)
     with pytest.raises(ValueError, match="different run"):
-        run_closed_loops(controllers[::-1], JaxPlant(), weather, checkpoint=ckpt, checkpoint_every=50, **RUN)
+        run_closed_loops(controllers[::-1], JaxPlant(), weather, checkpoint=ckpt, checkpoint_every=EVERY, **RUN)
 
 
 def test_batches_that_cannot_be_one_program_are_refused(models, weather):

@@ -22,7 +22,8 @@ from tests.helpers import assert_allclose
 
 N = 12      # recorded blocks: 3 hours
 WARM = 3
-EVERY = 4   # one chunk length for every scan test, so it compiles once
+EVERY = 4   # one chunk length for every scan test, so it compiles once; the last chunk (3 of WARM + N = 15 blocks) runs
+            # the same program with its fourth block skipped, which the paths-agree test checks against Python
 
 
 START = "02-01 01:00"  # the first recorded block; WARM blocks and the plant's own warm-up block come before

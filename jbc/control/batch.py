@@ -95,9 +95,9 @@ def _per_instance(tree, axes, j: int):
 
 
 @functools.partial(jax.jit, static_argnames=("admissible", "n", "axes"))
-def _run_batch_chunk(stacked, plant, episode, carry, b0, *, admissible, n, axes):
+def _run_batch_chunk(stacked, plant, episode, carry, b0, stop, *, admissible, n, axes):
     def one(controller, c):
-        return rollout(controller, plant, episode, n, first_block=b0, carry=c, admissible=admissible)
+        return rollout(controller, plant, episode, n, first_block=b0, carry=c, admissible=admissible, stop=stop)
     return jax.vmap(one, in_axes=(0, axes), out_axes=(axes, 0, 0))(stacked, carry)
 
 
@@ -164,13 +164,14 @@ def run_closed_loops(controllers, plant: Plant, weather, *, start, n_blocks: int
         for k, (v, i) in enumerate(zip(values_rows, info_rows)):
             for j in range(count):
                 running[j].add(np.asarray(v[j]), np.asarray(i[j]), recorded=k >= warmup_blocks)
+        chunk = min(checkpoint_every, total)  # one program for every chunk, as `run_closed_loop`'s
         while b < total:
             n = min(checkpoint_every, total - b)
             t0 = time.perf_counter()
-            carry, vals, infos = _run_batch_chunk(stacked, plant, episode, carry, b, admissible=admissible, n=n,
-                                                  axes=axes)
-            vals = np.swapaxes(np.asarray(vals), 0, 1)  # [n, instances, channels]
-            infos = np.swapaxes(np.array(infos), 0, 1)
+            carry, vals, infos = _run_batch_chunk(stacked, plant, episode, carry, b, b + n, admissible=admissible,
+                                                  n=chunk, axes=axes)
+            vals = np.swapaxes(np.asarray(vals)[:, :n], 0, 1)  # [n, instances, channels]
+            infos = np.swapaxes(np.array(infos)[:, :n], 0, 1)
             infos[:, :, INFO_CHANNELS.index("solve_time_s")] = (time.perf_counter() - t0) / n
             for j in range(count):
                 try:

@@ -167,13 +167,17 @@ def initial_carry(controller: Controller, episode: Episode):
 
 
 def rollout(controller: Controller, plant: Plant, episode: Episode, n_blocks: int, *, first_block=0, carry=None,
-            admissible: AdmissibleSet = AdmissibleSet(), forecast_error: SeededForecastError | None = None):
+            admissible: AdmissibleSet = AdmissibleSet(), forecast_error: SeededForecastError | None = None,
+            stop=None):
     """The closed loop over blocks ``first_block .. first_block + n_blocks - 1`` as one pure `lax.scan`.
 
     For a jittable plant and controller: ``jit``, ``grad`` (through
     controller parameters, plant parameters or the episode's inputs) and
     ``vmap`` (over stacked plants or controllers) apply. ``carry`` defaults
-    to `initial_carry`; ``forecast_error`` as `block_step`'s.
+    to `initial_carry`; ``forecast_error`` as `block_step`'s. ``stop``
+    (a traced block index, optional): blocks from it on are skipped, the
+    carry kept and their rows zero, so a run's shorter last chunk is the
+    same program as its others.
 
     Returns:
       ``(carry, values [n_blocks, len(plant.channels)], info [n_blocks, len(RUN_CHANNELS)])``.
@@ -182,6 +186,14 @@ def rollout(controller: Controller, plant: Plant, episode: Episode, n_blocks: in
 
     def step(c, b):
         return block_step(controller, plant, admissible, episode.inputs, episode.forecast, c, b, forecast_error)
+
+    if stop is not None:
+        run = step
+
+        def step(c, b):
+            def skip(c, b):  # the carry's last observation has the values' shape (`block_step`)
+                return c, (jnp.zeros_like(c[2]), jnp.zeros(len(RUN_CHANNELS), c[2].dtype))
+            return jax.lax.cond(b < stop, run, skip, c, b)
 
     carry, (values, info) = jax.lax.scan(step, carry, first_block + jnp.arange(n_blocks))
     return carry, values, info
@@ -196,15 +208,15 @@ def unlabelled(controller):
 
 
 @functools.partial(jax.jit, static_argnames=("admissible", "n", "types"))
-def _run_chunk(controller, plant, episode, carry, b0, forecast_error, *, admissible, n, types):
-    """`rollout` of ``n`` blocks from ``b0`` (compiled once per chunk length).
+def _run_chunk(controller, plant, episode, carry, b0, stop, forecast_error, *, admissible, n, types):
+    """`rollout` of ``n`` blocks from ``b0``, those from ``stop`` on skipped (one program for every chunk).
 
     ``types`` is in the cache key as a second guard on the classes (every
     jbc pytree's treedef names its class; a user's controller may not).
     """
     del types
     return rollout(controller, plant, episode, n, first_block=b0, carry=carry, admissible=admissible,
-                   forecast_error=forecast_error)
+                   forecast_error=forecast_error, stop=stop)
 
 
 @jax.jit
@@ -398,13 +410,14 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
         running = RunningKpis(plant.channels)
         for v, i, k in zip(values_rows, info_rows, range(len(values_rows))):  # resumed rows count too
             running.add(np.asarray(v), np.asarray(i), recorded=k >= warmup_blocks)
+        chunk = min(checkpoint_every, total)  # every chunk one program: the last one's extra blocks skipped
         while b < total:
             n = min(checkpoint_every, total - b)
             if use_scan:
                 t0 = time.perf_counter()
-                carry, vals, infos = _run_chunk(unlabelled(controller), plant, episode, carry, b, errors,
-                                                admissible=admissible, n=n, types=(type(controller), type(plant)))
-                infos = np.array(infos)
+                carry, vals, infos = _run_chunk(unlabelled(controller), plant, episode, carry, b, b + n, errors,
+                                                admissible=admissible, n=chunk, types=(type(controller), type(plant)))
+                vals, infos = vals[:n], np.array(infos[:n])
                 # inside the scan nothing can time a step: record the chunk's wall time per block
                 infos[:, INFO_CHANNELS.index("solve_time_s")] = (time.perf_counter() - t0) / n
                 values_rows.extend(np.asarray(vals))

@@ -8,7 +8,9 @@ and other forecasts, one model.
 Each step is a cold SQP solve (BFGS, the paper's 12 QPs) from `default_controls`. For each batch
 size: `jax.jit(jax.vmap(solve_jit))` on the stacked problems (median of ``--repeats`` after a
 compiling call, whose time is reported apart) against `jbc.solvers.sqp.solve` with Clarabel called
-once per problem in a loop, in the same run. The model: ``--model`` (an LSS-NL file), else identified
+once per problem in a loop, in the same run; the objectives' largest relative difference between the
+two; and the compiled batch's memory (XLA's arguments, outputs and temporaries, from
+``compiled.memory_analysis()``) per instance. The model: ``--model`` (an LSS-NL file), else identified
 here (`lssnl_training_set(4000, 1)`, `fit_lss_nl`; not timed).
 """
 
@@ -52,18 +54,20 @@ def main(argv=None):
           f"{jax.device_count()} {jax.default_backend()} device(s), float64; model: {model_text}; cold SQP, BFGS, "
           f"12 QPs, H = 96; medians of {args.repeats}\n")
     print("| instances | jitted, vmapped: wall (s) | steps/s | compile (s) | host SQP loop, Clarabel: wall (s) | "
-          "steps/s | jitted / host | QPs (jitted / host) |")
-    print("|---|---|---|---|---|---|---|---|")
+          "steps/s | jitted / host | QPs (jitted / host) | objectives: max rel. difference | memory per instance (MiB) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    solve(problems[0], u0, settings=settings)  # the host path's own jitted pieces compile here, untimed
     for size in args.batch:
         stack = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *problems[:size])
         starts = jnp.asarray(np.broadcast_to(u0, (size, 96, 9)))
         t = time.perf_counter()
-        out = jax.block_until_ready(batched(stack, starts))
+        compiled = batched.lower(stack, starts).compile()
+        out = jax.block_until_ready(compiled(stack, starts))
         compile_s = time.perf_counter() - t
         jit_times, host_times = [], []
         for _ in range(args.repeats):
             t = time.perf_counter()
-            out = jax.block_until_ready(batched(stack, starts))
+            out = jax.block_until_ready(compiled(stack, starts))
             jit_times.append(time.perf_counter() - t)
             t = time.perf_counter()
             host = [solve(p, u0, settings=settings) for p in problems[:size]]
@@ -71,8 +75,12 @@ def main(argv=None):
         tj, th = float(np.median(jit_times)), float(np.median(host_times))
         qj = int(np.sum(np.asarray(out.iterations)))
         qh = sum(h.iterations for h in host)
+        obj = np.asarray(out.objective)
+        rel = max(abs(obj[i] - h.objective) / max(abs(h.objective), 1e-12) for i, h in enumerate(host))
+        mem = compiled.memory_analysis()
+        per = (mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes) / size / 2**20
         print(f"| {size} | {tj:.2f} | {size / tj:.2f} | {compile_s:.1f} | {th:.2f} | {size / th:.2f} | {tj / th:.2f} | "
-              f"{qj} / {qh} |")
+              f"{qj} / {qh} | {rel:.1e} | {per:.1f} |")
 
 
 if __name__ == "__main__":

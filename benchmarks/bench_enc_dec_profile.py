@@ -191,7 +191,7 @@ def split(name, length, repeats) -> list[str]:
 
 def ops(name, length) -> str:
     _, model, _, data = _setup(name, length)
-    fn = _grad_fn(_window_loss, model, data)
+    fn = _grad_fn(_window_loss, model, data).lower(model.params).compile()
     jax.block_until_ready(fn(model.params))
     runs = 3
     with tempfile.TemporaryDirectory() as folder:
@@ -206,7 +206,7 @@ def ops(name, length) -> str:
             calls[e["name"]] += 1
     # matrix products: XLA's dots and the fusions it hands to YNNPACK/XNNPACK (named for the dot_general
     # they compute in the compiled program's metadata)
-    hlo = fn.lower(model.params).compile().as_text()
+    hlo = fn.as_text()
     products = {m.group(1) for m in re.finditer(r"^\s*%?([\w.-]+) = [^\n]*?(?: dot\(|op_name=\"[^\"]*dot_general\")",
                                                 hlo, re.M)}
     kinds = collections.Counter()

@@ -57,6 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jbc import signals
+from jbc._validation import check_int
 from jbc.control.protocol import Forecast, Observation, Status, StepInfo
 from jbc.control.rule_based import RuleBased, rule_based
 from jbc.models.protocol import MODEL_CHANNELS, RecurrentPredictor, SupportedPredictor
@@ -198,14 +199,12 @@ class MpcController:
                  settings: SqpSettings = SqpSettings(), n_past: int = 96, fallback: RuleBased | None = None,
                  power_bias_blocks: int = 0, name: str | None = None):
         check_mpc_arguments("MpcController", predictor, config, settings)
-        for field, value, low in (("horizon", horizon, 1), ("n_past", n_past, 1),
-                                  ("power_bias_blocks", power_bias_blocks, 0)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-                raise ValueError(f"MpcController: {field}: expected an int >= {low}, got {value!r}")
+        self.horizon = check_int("horizon", horizon, 1, where="MpcController")
+        self.n_past = check_int("n_past", n_past, 1, where="MpcController")
+        self.power_bias_blocks = check_int("power_bias_blocks", power_bias_blocks, 0, where="MpcController")
         self.predictor = predictor
         #: the predictor reads the plant's state from each observation (the oracle) instead of estimating it
         self.observes_plant = callable(getattr(predictor, "observe", None))
-        self.horizon, self.n_past, self.power_bias_blocks = int(horizon), int(n_past), int(power_bias_blocks)
         self.config = config
         if settings.backend is None:
             settings = dataclasses.replace(settings, backend=default_backend(settings.qp_form))

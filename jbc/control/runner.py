@@ -417,10 +417,10 @@ def run_closed_loop(controller: Controller, plant: Plant, weather, *, start, n_b
                 t0 = time.perf_counter()
                 carry, vals, infos = _run_chunk(unlabelled(controller), plant, episode, carry, b, b + n, errors,
                                                 admissible=admissible, n=chunk, types=(type(controller), type(plant)))
-                vals, infos = vals[:n], np.array(infos[:n])
+                vals, infos = np.asarray(vals)[:n], np.array(infos)[:n]
                 # inside the scan nothing can time a step: record the chunk's wall time per block
                 infos[:, INFO_CHANNELS.index("solve_time_s")] = (time.perf_counter() - t0) / n
-                values_rows.extend(np.asarray(vals))
+                values_rows.extend(vals)
                 info_rows.extend(infos)
                 for j in np.flatnonzero(infos[:, _STATUS] != Status.OK):  # no messages inside the scan
                     _note_reason(reasons, infos[j], b + int(j), warmup_blocks)
